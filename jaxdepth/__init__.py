@@ -1,0 +1,1 @@
+"""jaxdepth: self-supervised monocular depth in JAX."""
