@@ -19,7 +19,8 @@ class Batch(NamedTuple):
                  (one jitter draw per sample, shared by all its frames).
     K:           (B, 3, 3) float32 intrinsics of the scale-0 (training-resolution) images.
     pyramid:     tuple of (B, H / 2^s, W / 2^s, 3) float32, the clean target frame at scales
-                 s = 1, 2, 3 (cascaded Lanczos resize, as Monodepth2), for the smoothness term.
+                 s = 1, 2, 3 (cascaded cv2.INTER_AREA resize, the OpenCV filter closest to
+                 Monodepth2's cascaded PIL Lanczos), for the smoothness term.
     depth_gt:    optional (B, H, W) float32 metres, 0 where unknown.
     poses_gt:    optional (B, F, 4, 4) float32, target-camera -> frame-f camera.
     speed:       optional (B,) float32 forward speed of the target frame, m/s.

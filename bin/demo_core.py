@@ -1,0 +1,27 @@
+"""Warps the right image of a real stereo pair into the left view with its ground-truth
+disparity and prints the photometric error against wrong disparities.
+
+  .venv/bin/python bin/demo_core.py [--downsample 4] [--shift 2]
+
+Data: skimage.data.stereo_motorcycle (Middlebury 2014, shipped with scikit-image).
+"""
+from absl import app, flags, logging
+
+from jaxdepth import demo
+
+_DOWNSAMPLE = flags.DEFINE_integer("downsample", 4, "integer image reduction factor")
+_SHIFT = flags.DEFINE_float("shift", 2.0, "pixels added to the true disparity (reduced size)")
+
+
+def main(argv):
+    del argv
+    logging.set_verbosity(logging.WARNING)  # keep jax's backend probing off the output
+    result = demo.demo(downsample=_DOWNSAMPLE.value, shift=_SHIFT.value)
+    h, w, _ = result["shape"]
+    print(f"motorcycle pair at {w}x{h}: mean reprojection error of right -> left warp")
+    for name in ("true", "constant", "shifted"):
+        print(f"  {name:>8s} disparity: {result[name]:.4f}")
+
+
+if __name__ == "__main__":
+    app.run(main)

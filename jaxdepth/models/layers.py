@@ -1,0 +1,109 @@
+"""Layers shared by the jaxdepth networks (Flax Linen, NHWC, float32).
+
+- `BatchNorm`: batch normalisation with PyTorch's exact train-mode semantics, so weights and
+  running statistics imported from PyTorch behave the same and keep evolving the same way.
+- `conv` / `reflect_conv3x3`: convolutions with explicit symmetric padding, initialised as
+  `torch.nn.Conv2d` is by default (the decoders were tuned with that initialisation).
+- `upsample_nearest2x`: nearest-neighbour x2 upsampling by broadcasting (no gather).
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+from flax import linen as nn
+
+# torch.nn.Conv2d default: kaiming_uniform_(a=sqrt(5)) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)),
+# i.e. variance 1 / (3 fan_in).
+torch_default_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+# torchvision's ResNet: kaiming_normal_(mode="fan_out", nonlinearity="relu"), not truncated.
+resnet_kernel_init = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
+
+
+def torch_default_bias_init(fan_in: int):
+    """torch.nn.Conv2d's default bias initialiser U(-1/sqrt(fan_in), 1/sqrt(fan_in))."""
+    bound = 1.0 / float(fan_in) ** 0.5
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+def conv(x: jax.Array, features: int, kernel: int, *, strides: int = 1, padding: int = 0,
+         use_bias: bool = True, kernel_init=torch_default_kernel_init,
+         name: Optional[str] = None) -> jax.Array:
+    """Zero-padded square convolution with torch's padding semantics, inside a compact module.
+
+    x: (B, H, W, Cin) -> (B, H', W', features). `padding` is symmetric (torch `padding=p`):
+    Flax's 'SAME' pads (0, 1) at stride 2 instead of (1, 1) and would shift every feature
+    map by half a pixel against weights trained in PyTorch.
+    """
+    fan_in = kernel * kernel * x.shape[-1]
+    return nn.Conv(
+        features, (kernel, kernel), strides=(strides, strides),
+        padding=((padding, padding), (padding, padding)), use_bias=use_bias,
+        kernel_init=kernel_init, bias_init=torch_default_bias_init(fan_in), name=name,
+    )(x)
+
+
+def reflect_conv3x3(x: jax.Array, features: int, name: Optional[str] = None) -> jax.Array:
+    """3x3 convolution (with bias) on the input reflection-padded by 1 pixel.
+
+    x: (B, H, W, Cin) with H, W >= 2 -> (B, H, W, features). Reflection (not zero) padding
+    avoids the dark border a zero pad imprints on dense disparity maps.
+    """
+    x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
+    return conv(x, features, 3, name=name)
+
+
+def upsample_nearest2x(x: jax.Array) -> jax.Array:
+    """Nearest-neighbour x2 upsampling. x: (B, H, W, C) -> (B, 2H, 2W, C).
+
+    Broadcast + reshape instead of `jax.image.resize`: no gather, and the gradient is a plain
+    2x2 sum-reduction.
+    """
+    b, h, w, c = x.shape
+    x = jnp.broadcast_to(x[:, :, None, :, None, :], (b, h, 2, w, 2, c))
+    return x.reshape(b, 2 * h, 2 * w, c)
+
+
+class BatchNorm(nn.Module):
+    """BatchNorm over (B, H, W) per channel, matching `torch.nn.BatchNorm2d` exactly.
+
+    x: (B, H, W, C) -> (B, H, W, C). Parameters `scale`, `bias`; collection `batch_stats`
+    holds `mean`, `var`. train=True normalises with the biased batch variance and updates
+    `mean <- m * mean + (1 - m) * batch_mean`, `var <- m * var + (1 - m) * unbiased_var`
+    (m = momentum = 0.9 is torch's momentum 0.1). Flax's own BatchNorm stores the *biased*
+    variance, which drifts from PyTorch by n / (n - 1), about 9 % at the 2 x 3 ResNet
+    stride-32 map of a 64 x 96 batch of 2. Under a sharded `jit` the batch statistics are
+    global over all devices by construction.
+    """
+    momentum: float = 0.9
+    epsilon: float = 1e-5
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool) -> jax.Array:
+        c = x.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (c,), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (c,), jnp.float32)
+        ra_mean = self.variable("batch_stats", "mean", lambda: jnp.zeros((c,), jnp.float32))
+        ra_var = self.variable("batch_stats", "var", lambda: jnp.ones((c,), jnp.float32))
+        if train:
+            axes = (0, 1, 2)
+            mean = jnp.mean(x, axis=axes)
+            # Two-pass variance: E[x^2] - E[x]^2 cancels catastrophically in float32 when
+            # |mean| >> std, which un-normalised conv outputs can reach.
+            var = jnp.mean(jnp.square(x - mean), axis=axes)
+            if not self.is_initializing():
+                n = x.size // c
+                unbiased = var * (n / max(n - 1, 1))
+                m = self.momentum
+                ra_mean.value = m * ra_mean.value + (1.0 - m) * jax.lax.stop_gradient(mean)
+                ra_var.value = m * ra_var.value + (1.0 - m) * jax.lax.stop_gradient(unbiased)
+        else:
+            mean, var = ra_mean.value, ra_var.value
+        # One multiply-add per element: fold the normalisation into the affine transform.
+        mul = scale * jax.lax.rsqrt(var + self.epsilon)
+        return x * mul + (bias - mean * mul)

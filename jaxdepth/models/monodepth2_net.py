@@ -1,0 +1,85 @@
+"""Monodepth2's network pair as one Linen module: depth encoder + decoder, separate pose
+encoder (6-channel ResNet on a frame pair) + pose decoder.
+
+`apply(variables, images_aug (B, F, H, W, 3), train=...)` returns `DepthPoseOutputs`; the pose
+encoder runs once per source pair, so with `mutable=['batch_stats']` its running statistics are
+updated once per pair in frame order, as in the reference's sequential calls.
+"""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from jaxdepth.models.depth_decoder import DepthDecoder
+from jaxdepth.models.pose_decoder import PoseDecoder
+from jaxdepth.models.resnet import ResnetEncoder
+from jaxdepth.objectives.monodepth2 import DepthPoseOutputs
+
+
+def encoder_channels(num_layers: int) -> tuple:
+    """Feature channels of the 5 ResNet stages (Monodepth2's `num_ch_enc`)."""
+    return (64, 64, 128, 256, 512) if num_layers < 50 else (64, 256, 512, 1024, 2048)
+
+
+class DepthNet(nn.Module):
+    """Image (B, H, W, C) in [0, 1] -> tuple over scales of decoder outputs."""
+
+    num_layers: int = 18
+    scales: Sequence[int] = (0, 1, 2, 3)
+    in_channels: int = 3
+    num_output_channels: int = 1
+    activation: Callable = nn.sigmoid
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        feats = ResnetEncoder(num_layers=self.num_layers, in_channels=self.in_channels,
+                              name="encoder")(x, train=train)
+        return DepthDecoder(num_ch_enc=encoder_channels(self.num_layers),
+                            scales=tuple(self.scales),
+                            num_output_channels=self.num_output_channels,
+                            activation=self.activation, name="decoder")(feats)
+
+
+class PoseNet(nn.Module):
+    """Frame pair (B, H, W, 6), temporally ordered -> (axisangle (B, 3), translation (B, 3))."""
+
+    num_layers: int = 18
+
+    @nn.compact
+    def __call__(self, pair, train: bool = False):
+        feats = ResnetEncoder(num_layers=self.num_layers, num_input_images=2,
+                              name="encoder")(pair, train=train)
+        axisangle, translation = PoseDecoder(num_input_features=1, num_frames_to_predict_for=2,
+                                             name="decoder")([feats])
+        return axisangle[:, 0], translation[:, 0]
+
+
+class Monodepth2Net(nn.Module):
+    """Depth of frame 0 and the poses of frame_ids[1:] relative to it."""
+
+    frame_ids: Sequence[int] = (0, -1, 1)
+    num_layers: int = 18
+    pose_num_layers: int = 18
+    scales: Sequence[int] = (0, 1, 2, 3)
+
+    def setup(self):
+        self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales))
+        self.pose = PoseNet(num_layers=self.pose_num_layers)
+
+    def __call__(self, images_aug, train: bool = False):
+        target = images_aug[:, 0]
+        disps = self.depth(target, train=train)
+        axisangles, translations = [], []
+        for j, fid in enumerate(self.frame_ids[1:], start=1):
+            src = images_aug[:, j]
+            pair = (src, target) if fid < 0 else (target, src)
+            a, t = self.pose(jnp.concatenate(pair, axis=-1), train=train)
+            axisangles.append(a)
+            translations.append(t)
+        return DepthPoseOutputs(tuple(disps), jnp.stack(axisangles, 1), jnp.stack(translations, 1))
+
+    def predict_depth(self, image, train: bool = False):
+        """(B, H, W, 3) -> tuple over scales of sigmoid disparity (the pose net is not run)."""
+        return self.depth(image, train=train)

@@ -1,0 +1,118 @@
+"""The Monodepth2 objective: network outputs + batch -> (loss, aux).
+
+Godard et al., "Digging into self-supervised monocular depth estimation" (ICCV 2019), as
+specified in methods.md §1.5-§1.8:
+
+* full-resolution multi-scale: each decoder scale's sigmoid disparity is bilinearly upsampled
+  (half-pixel centres, PyTorch's align_corners=False) to the training size, converted to depth
+  and used to warp the scale-0 source frames;
+* per-pixel minimum over the reprojection errors of all sources and, with automasking, over
+  the identity errors of the unwarped sources (+1e-5 noise, a fresh draw per scale);
+* the photometric term is the mean over all pixels (Monodepth2's denominator: automasked
+  pixels contribute their constant identity error and count in the mean);
+* edge-aware smoothness on the mean-normalised sigmoid disparity at the scale's native
+  resolution against the target image at that scale, weighted 1e-3 / 2^s;
+* total = mean over scales.
+
+The pose of source f is predicted from the temporally ordered pair and inverted for f < 0.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+
+from jaxdepth import geometry, photometric
+
+
+class DepthPoseOutputs(NamedTuple):
+    """What the Monodepth2 network pair returns.
+
+    disps:       tuple over scales of (B, H / 2^s, W / 2^s, 1) sigmoid disparity.
+    axisangle:   (B, S, 3) per source frame (frame_ids[1:] order), as predicted.
+    translation: (B, S, 3).
+    """
+
+    disps: tuple
+    axisangle: jax.Array
+    translation: jax.Array
+
+
+def source_poses(axisangle, translation, frame_ids: Sequence[int]):
+    """(B, S, 3) x2 -> (B, S, 4, 4) target->source transforms; frames before the target are
+    predicted from the pair (source, target) and so are inverted (Monodepth2 §1.3)."""
+    mats = [geometry.pose_to_matrix(axisangle[:, j], translation[:, j], invert=fid < 0)
+            for j, fid in enumerate(frame_ids[1:])]
+    return jnp.stack(mats, axis=1)
+
+
+def upsample_to(x, height, width):
+    """(B, h, w, C) -> (B, height, width, C) bilinear with half-pixel centres."""
+    if x.shape[1:3] == (height, width):
+        return x
+    return jax.image.resize(x, (x.shape[0], height, width, x.shape[3]), "bilinear")
+
+
+def identity_errors(images, alpha):
+    """(B, F, H, W, 3) -> (B, H, W, S): photometric error of each unwarped source."""
+    target = images[:, 0]
+    return jnp.concatenate(
+        [photometric.reprojection_error(images[:, j], target, alpha)
+         for j in range(1, images.shape[1])], axis=-1)
+
+
+def reprojection_errors(images, depth, K, T, alpha):
+    """(B, H, W, S): photometric error of each source warped into the target with `depth`."""
+    target = images[:, 0]
+    errs = []
+    for j in range(1, images.shape[1]):
+        warped, _ = geometry.warp(images[:, j], depth, K, T[:, j - 1])
+        errs.append(photometric.reprojection_error(warped, target, alpha))
+    return jnp.concatenate(errs, axis=-1)
+
+
+def scale_image(batch, s):
+    """The clean target frame at scale s (scale 0 is the frame itself)."""
+    return batch.images[:, 0] if s == 0 else batch.pyramid[s - 1]
+
+
+def monodepth2_loss(outputs: DepthPoseOutputs, batch, key, *, frame_ids, scales,
+                    min_depth=0.1, max_depth=100.0, ssim_alpha=0.85,
+                    disparity_smoothness=1e-3, automask=True, identity_noise=1e-5):
+    """Monodepth2's training loss. Returns (loss scalar, aux dict of scalars)."""
+    images = batch.images
+    _, _, height, width, _ = images.shape
+    T = source_poses(outputs.axisangle, outputs.translation, frame_ids)
+    identity = identity_errors(images, ssim_alpha) if automask else None
+    photo_terms, smooth_terms, mask_fracs = [], [], []
+    total = 0.0
+    for s, disp_s in zip(scales, outputs.disps):
+        _, depth = geometry.disp_to_depth(upsample_to(disp_s, height, width), min_depth, max_depth)
+        reproj = reprojection_errors(images, depth, batch.K, T, ssim_alpha)
+        noise_key = jax.random.fold_in(key, s) if automask else None
+        per_pixel, mask = photometric.min_reprojection(reproj, identity, noise_key, identity_noise)
+        photo = jnp.mean(per_pixel)
+        smooth = photometric.smoothness(photometric.normalize_disparity(disp_s),
+                                        scale_image(batch, s))
+        total = total + photo + disparity_smoothness * smooth / (2 ** s)
+        photo_terms.append(photo)
+        smooth_terms.append(smooth)
+        mask_fracs.append(jnp.mean(mask))
+    loss = total / len(scales)
+    aux = {"photometric": jnp.mean(jnp.stack(photo_terms)),
+           "smoothness": jnp.mean(jnp.stack(smooth_terms)),
+           "automask_fraction": mask_fracs[0],
+           "translation_norm": jnp.mean(jnp.linalg.norm(outputs.translation, axis=-1))}
+    return loss, aux
+
+
+def make_objective(cfg):
+    """Binds the config once (no option branches inside the loss)."""
+    from functools import partial
+
+    return partial(monodepth2_loss, frame_ids=tuple(cfg.data.frame_ids),
+                   scales=tuple(cfg.model.scales), min_depth=cfg.model.min_depth,
+                   max_depth=cfg.model.max_depth, ssim_alpha=cfg.loss.ssim_alpha,
+                   disparity_smoothness=cfg.loss.disparity_smoothness,
+                   automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise)

@@ -1,0 +1,103 @@
+"""From a `Config` to the training / validation loaders (and the synthetic data on demand)."""
+from __future__ import annotations
+
+import os
+from typing import NamedTuple, Optional
+
+import jax
+
+from jaxdepth.data.augment import AugmentSettings
+from jaxdepth.data.kitti import KITTIOdometryDataset, KITTIRawDataset
+from jaxdepth.data.loader import BatchLoader
+from jaxdepth.training.config import Config, ConfigError
+
+
+class Loaders(NamedTuple):
+    train: BatchLoader
+    val: Optional[BatchLoader]
+    steps_per_epoch: int
+
+
+def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
+    """Generates the synthetic driving data into --data_path unless it is already there."""
+    root = cfg.data.data_path
+    if os.path.isfile(os.path.join(root, "splits", "train_files.txt")):
+        return root
+    from jaxdepth.data import synthetic
+
+    print(f"generating synthetic driving data in {root} ...")
+    synthetic.write_driving_dataset(
+        root, num_sequences=cfg.data.synthetic_sequences,
+        frames_per_sequence=cfg.data.synthetic_frames, width=cfg.data.synthetic_width,
+        height=cfg.data.synthetic_height, seed=cfg.run.seed, jpg=cfg.data.img_ext == ".jpg",
+        progress=progress)
+    return root
+
+
+def split_file(cfg: Config, which: str) -> str:
+    """The split file for 'train' / 'val' / 'test': an explicit flag, <data_path>/splits/ for
+    synthetic data, or splits/<split>/<which>_files.txt of the repository."""
+    explicit = {"train": cfg.data.train_split_file, "val": cfg.data.val_split_file}.get(which)
+    if explicit:
+        if not os.path.isfile(explicit):
+            raise ConfigError(f"--{which}_split_file={explicit}: no such file")
+        return explicit
+    candidates = []
+    if cfg.data.dataset == "synthetic":
+        candidates.append(os.path.join(cfg.data.data_path, "splits", f"{which}_files.txt"))
+    from jaxdepth.data.splits import splits_dir
+
+    candidates += [os.path.join(cfg.data.data_path, "splits", cfg.data.split, f"{which}_files.txt"),
+                   os.path.join(str(splits_dir()), cfg.data.split, f"{which}_files.txt")]
+    for c in candidates:
+        if os.path.isfile(c):
+            return c
+    if which == "val":
+        return ""
+    raise ConfigError(f"--split={cfg.data.split}: no {which}_files.txt in "
+                      + ", ".join(candidates))
+
+
+def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, **kwargs):
+    d = cfg.data
+    common = dict(height=d.height, width=d.width, frame_ids=tuple(d.frame_ids),
+                  img_ext=d.img_ext, is_train=train, skip_bad_samples=d.skip_bad_samples,
+                  seed=cfg.run.seed)
+    if train:
+        common["augment"] = AugmentSettings(color_jitter=d.color_jitter, flip=d.flip,
+                                            zoom_prob=d.zoom_prob)
+    common.update(kwargs)
+    if d.dataset in ("kitti", "synthetic"):
+        return KITTIRawDataset(d.data_path, split_file=split_path, load_depth_gt=depth_gt,
+                               **common)
+    if d.dataset == "kitti_odom":
+        return KITTIOdometryDataset(d.data_path, split_file=split_path, **common)
+    raise ConfigError(f"--dataset={d.dataset}: unknown (kitti, kitti_odom, synthetic)")
+
+
+def build_loaders(cfg: Config) -> Loaders:
+    if cfg.data.dataset == "synthetic":
+        ensure_synthetic(cfg, progress=cfg.run.progress)
+    if not os.path.isdir(cfg.data.data_path):
+        raise ConfigError(f"--data_path={cfg.data.data_path}: no such directory")
+    pc, pi = jax.process_count(), jax.process_index()
+    train_ds = make_dataset(cfg, split_file(cfg, "train"), train=True)
+    bs = cfg.optim.batch_size
+    if len(train_ds) < bs:
+        raise ConfigError(f"--batch_size={bs}: larger than the training split "
+                          f"({len(train_ds)} samples)")
+    train = BatchLoader(train_ds, bs, seed=cfg.run.seed, shuffle=True, drop_last=True,
+                        num_threads=cfg.data.num_threads, process_index=pi, process_count=pc)
+    val = None
+    val_path = split_file(cfg, "val")
+    if val_path and cfg.run.val_every:
+        # Synthetic data carry dense ground truth; KITTI raw validation uses the velodyne scan.
+        gt = "improved" if cfg.data.dataset == "synthetic" else "velodyne"
+        val_ds = make_dataset(cfg, val_path, train=False,
+                              depth_gt=gt if cfg.data.dataset != "kitti_odom" else False)
+        val_bs = max(pc, min(bs, len(val_ds)) // pc * pc)
+        if len(val_ds) >= val_bs:
+            val = BatchLoader(val_ds, val_bs, shuffle=False, drop_last=True,
+                              num_threads=cfg.data.num_threads, process_index=pi,
+                              process_count=pc)
+    return Loaders(train, val, len(train))

@@ -1,0 +1,58 @@
+"""Run logs: tensorboardX scalars and pictures (inputs, colour-mapped disparity, automask),
+and the colour map used by `bin/infer.py` too. numpy only on this side of the step."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+def colormap(x: np.ndarray, vmin=None, vmax=None, name: str = "magma") -> np.ndarray:
+    """(H, W) values -> (H, W, 3) uint8 colours; range from the 5th / 95th percentiles
+    by default (Monodepth2's disparity previews use the 95th percentile as vmax)."""
+    from matplotlib import colormaps
+
+    x = np.asarray(x, np.float64)
+    finite = np.isfinite(x)
+    vals = x[finite] if finite.any() else np.zeros(1)
+    lo = np.percentile(vals, 5) if vmin is None else vmin
+    hi = np.percentile(vals, 95) if vmax is None else vmax
+    t = np.clip((np.where(finite, x, lo) - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+    return (colormaps[name](t)[..., :3] * 255).astype(np.uint8)
+
+
+class RunLogger:
+    """tensorboardX writer for one run (only process 0 writes)."""
+
+    def __init__(self, run_dir: str, enabled: bool = True):
+        self.writer = None
+        if enabled:
+            from tensorboardX import SummaryWriter
+
+            self.writer = SummaryWriter(os.path.join(run_dir, "tb"))
+
+    def scalars(self, step: int, values: dict, prefix: str = "train"):
+        if self.writer is None:
+            return
+        for k, v in values.items():
+            self.writer.add_scalar(f"{prefix}/{k}", float(v), step)
+
+    def images(self, step: int, images: dict):
+        """images: name -> (H, W, 3) uint8 or (H, W) float in [0, 1]."""
+        if self.writer is None:
+            return
+        for k, img in images.items():
+            img = np.asarray(img)
+            if img.ndim == 2:
+                img = np.repeat(img[..., None], 3, axis=-1)
+            if img.dtype != np.uint8:
+                img = (np.clip(img, 0, 1) * 255).astype(np.uint8)
+            self.writer.add_image(k, img, step, dataformats="HWC")
+
+    def text(self, step: int, name: str, value: str):
+        if self.writer is not None:
+            self.writer.add_text(name, value, step)
+
+    def close(self):
+        if self.writer is not None:
+            self.writer.close()

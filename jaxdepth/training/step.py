@@ -1,0 +1,126 @@
+"""Train state, optimiser and the one jitted, sharded train step.
+
+The state is a plain dict pytree ``{params, batch_stats, opt_state, step}``. Data parallelism is
+the sharding of that one function: the batch is split over the ``data`` axis of a mesh spanning
+all devices, the state is replicated, and XLA inserts the gradient all-reduce; BatchNorm
+statistics are means over the sharded batch axis and so are global (synchronised BN).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import NamedSharding, PartitionSpec as P
+
+from jaxdepth.training.config import Config, lr_boundaries
+
+
+def make_mesh(devices=None):
+    """A 1-D ``data`` mesh over all (global) devices."""
+    devices = jax.devices() if devices is None else devices
+    return jax.sharding.Mesh(np.asarray(devices), ("data",),
+                             axis_types=(jax.sharding.AxisType.Auto,))
+
+
+def shardings(mesh):
+    """(replicated, batch-sharded) NamedShardings of the mesh."""
+    return NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+
+
+def make_optimizer(cfg: Config, steps_per_epoch: int):
+    """Adam with Monodepth2's step decay (see `config.lr_boundaries`)."""
+    schedule = optax.piecewise_constant_schedule(
+        cfg.optim.learning_rate, lr_boundaries(cfg.optim, steps_per_epoch))
+    return optax.adam(schedule), schedule
+
+
+def _state_init_fn(model, optimizer):
+    def init(key, x):
+        variables = model.init(key, x, train=False)
+        params = variables["params"]
+        return {"params": params, "batch_stats": variables.get("batch_stats", {}),
+                "opt_state": optimizer.init(params), "step": jnp.zeros((), jnp.int32)}
+
+    return init
+
+
+def init_state(model, optimizer, key, sample_shape, mesh=None):
+    """Initialises params / batch_stats / Adam state (replicated on the mesh if given).
+
+    sample_shape: shape of ``batch.images_aug`` (B, F, H, W, 3).
+    """
+    x = jnp.zeros(sample_shape, jnp.float32)
+    out = shardings(mesh)[0] if mesh is not None else None
+    return jax.jit(_state_init_fn(model, optimizer), out_shardings=out)(key, x)
+
+
+def abstract_state(model, optimizer, sample_shape, mesh=None):
+    """Shapes / dtypes (/ shardings) of the state, the target for restoring checkpoints."""
+    x = jax.ShapeDtypeStruct(sample_shape, jnp.float32)
+    tree = jax.eval_shape(_state_init_fn(model, optimizer), jax.random.key(0), x)
+    if mesh is None:
+        return tree
+    repl = shardings(mesh)[0]
+    return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=repl), tree)
+
+
+def make_train_step(model, objective: Callable, optimizer, mesh=None):
+    """Returns ``step(state, batch, key) -> (state, metrics)``, jitted, state donated.
+
+    objective(outputs, batch, key) -> (loss, aux scalars); `outputs` is what
+    ``model.apply(variables, batch.images_aug, train=True)`` returns. The key is folded with the
+    step counter inside, so the same seed gives the same noise at the same step.
+    """
+
+    def step(state, batch, key):
+        key = jax.random.fold_in(key, state["step"])
+
+        def loss_fn(params):
+            outputs, new_vars = model.apply(
+                {"params": params, "batch_stats": state["batch_stats"]},
+                batch.images_aug, train=True, mutable=["batch_stats"])
+            loss, aux = objective(outputs, batch, key)
+            return loss, (aux, new_vars["batch_stats"])
+
+        (loss, (aux, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            state["params"])
+        updates, opt_state = optimizer.update(grads, state["opt_state"], state["params"])
+        params = optax.apply_updates(state["params"], updates)
+        new_state = {"params": params, "batch_stats": batch_stats, "opt_state": opt_state,
+                     "step": state["step"] + 1}
+        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), **aux}
+        return new_state, metrics
+
+    if mesh is None:
+        return jax.jit(step, donate_argnums=(0,))
+    repl, data = shardings(mesh)
+    return jax.jit(step, donate_argnums=(0,), in_shardings=(repl, data, repl),
+                   out_shardings=(repl, repl))
+
+
+def make_predict_fn(model, method=None):
+    """Jitted eval-mode forward pass ``predict(variables, images) -> outputs``."""
+
+    def predict(variables, images):
+        kwargs = {"method": method} if method is not None else {}
+        return model.apply(variables, images, train=False, **kwargs)
+
+    return jax.jit(predict)
+
+
+def put_batch(batch, mesh=None):
+    """Host numpy Batch -> device arrays, sharded over the ``data`` axis when a mesh is given.
+
+    Multi-host: each process passes its local slice; the global array is assembled with
+    `jax.make_array_from_process_local_data`.
+    """
+    if mesh is None:
+        return jax.tree.map(jnp.asarray, batch)
+    _, data = shardings(mesh)
+    if jax.process_count() > 1:
+        return jax.tree.map(lambda x: jax.make_array_from_process_local_data(data, np.asarray(x)),
+                            batch)
+    return jax.device_put(batch, data)

@@ -1,0 +1,195 @@
+"""Networks: shapes, parameter counts, BatchNorm semantics, decoder heads, pose scaling."""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdepth.models as models
+from jaxdepth.models import DepthDecoder, PoseDecoder, ResnetEncoder
+from jaxdepth.models.layers import BatchNorm, upsample_nearest2x
+
+
+def _numpy_variables(init, *args, seed=0):
+    """Random variables shaped like `init(key, *args)` without compiling `init`.
+
+    Jitting a Flax init costs ~1 s of XLA compile per random initialiser on CPU (15 s for a
+    ResNet-18); tracing it under eval_shape costs nothing, so numpy fills the leaves.
+    """
+    shapes = jax.eval_shape(init, jax.random.key(0), *args)
+    rng = np.random.default_rng(seed)
+
+    def fill(path, s):
+        name = path[-1].key
+        if name == "kernel":  # He-normal keeps activations O(1) through the ResNet
+            return rng.normal(0, np.sqrt(2 / np.prod(s.shape[:-1])), s.shape).astype(np.float32)
+        if name in ("scale", "var"):
+            return rng.uniform(0.5, 1.5, s.shape).astype(np.float32)
+        return rng.normal(0, 0.1, s.shape).astype(np.float32)
+
+    return jax.tree_util.tree_map_with_path(fill, shapes)
+
+
+def test_public_names():
+    assert set(models.__all__) == {"ResnetEncoder", "DepthDecoder", "PoseDecoder"}
+
+
+# torchvision's published parameter counts minus the classifier (fc: 512 or 2048 -> 1000).
+_TORCHVISION_PARAMS = {18: 11_689_512 - 513_000, 34: 21_797_672 - 513_000,
+                       50: 25_557_032 - 2_049_000}
+
+
+@pytest.mark.parametrize("num_layers", [18, 34, 50])
+def test_encoder_shapes_and_parameter_count(num_layers):
+    model = ResnetEncoder(num_layers)
+    x = jax.ShapeDtypeStruct((2, 64, 64, 3), jnp.float32)
+    variables = jax.eval_shape(lambda x: model.init(jax.random.key(0), x, train=False), x)
+    feats = jax.eval_shape(lambda v, x: model.apply(v, x, train=False), variables, x)
+    mult = 4 if num_layers == 50 else 1
+    assert model.num_ch_enc == (64, 64 * mult, 128 * mult, 256 * mult, 512 * mult)
+    assert [f.shape for f in feats] == [(2, 64 // 2 ** (k + 1), 64 // 2 ** (k + 1), c)
+                                        for k, c in enumerate(model.num_ch_enc)]
+    n_params = sum(int(np.prod(p.shape)) for p in jax.tree_util.tree_leaves(variables["params"]))
+    assert n_params == _TORCHVISION_PARAMS[num_layers]
+
+
+@pytest.mark.slow
+def test_resnet50_forward_runs():
+    model = ResnetEncoder(50)
+    x = jnp.full((1, 64, 64, 3), 0.5)
+    v = _numpy_variables(functools.partial(model.init, train=False), x)
+    feats = jax.jit(functools.partial(model.apply, train=False))(v, x)
+    assert feats[-1].shape == (1, 2, 2, 2048) and all(bool(jnp.isfinite(f).all()) for f in feats)
+
+
+def test_encoder_rejects_wrong_channels():
+    with pytest.raises(ValueError, match=r"\(B, H, W, 6\)"):
+        ResnetEncoder(18, num_input_images=2).init(jax.random.key(0), jnp.zeros((1, 64, 64, 3)),
+                                                   train=False)
+    with pytest.raises(ValueError, match="num_layers"):
+        ResnetEncoder(20).num_ch_enc
+
+
+def test_batchnorm_matches_torch_formulas():
+    rng = np.random.default_rng(0)
+    x = rng.normal(3.0, 2.0, (2, 3, 5, 4)).astype(np.float32)
+    bn = BatchNorm()
+    v = dict(bn.init(jax.random.key(0), x, train=True))
+    assert np.all(v["batch_stats"]["mean"] == 0) and np.all(v["batch_stats"]["var"] == 1)
+    v["params"] = {"scale": rng.uniform(0.5, 2, 4).astype(np.float32),
+                   "bias": rng.normal(size=4).astype(np.float32)}
+    v["batch_stats"] = {"mean": rng.normal(size=4).astype(np.float32),
+                        "var": rng.uniform(0.5, 2, 4).astype(np.float32)}
+    p, s = v["params"], v["batch_stats"]
+    # Reference: torch.nn.BatchNorm2d's documented formulas, in float64 numpy.
+    x64 = x.astype(np.float64).reshape(-1, 4)
+    mu, var_b, var_u = x64.mean(0), x64.var(0), x64.var(0, ddof=1)
+    y, upd = bn.apply(v, x, train=True, mutable=["batch_stats"])
+    want = (x64 - mu) / np.sqrt(var_b + 1e-5) * p["scale"] + p["bias"]
+    np.testing.assert_allclose(np.asarray(y).reshape(-1, 4), want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(upd["batch_stats"]["mean"], 0.9 * s["mean"] + 0.1 * mu, rtol=1e-6)
+    np.testing.assert_allclose(upd["batch_stats"]["var"], 0.9 * s["var"] + 0.1 * var_u, rtol=1e-6)
+    y_eval = bn.apply(v, x, train=False)
+    want = (x64 - s["mean"]) / np.sqrt(s["var"] + 1e-5) * p["scale"] + p["bias"]
+    np.testing.assert_allclose(np.asarray(y_eval).reshape(-1, 4), want, rtol=1e-5, atol=1e-5)
+
+
+def test_encoder_train_mode_needs_mutable_stats_and_differs_from_eval():
+    model = ResnetEncoder(18)
+    x = jax.random.uniform(jax.random.key(1), (2, 64, 64, 3))
+    v = _numpy_variables(functools.partial(model.init, train=False), x)
+    with pytest.raises(Exception, match="batch_stats"):
+        jax.eval_shape(functools.partial(model.apply, train=True), v, x)
+    train_feats, upd = jax.jit(functools.partial(model.apply, train=True,
+                                                 mutable=["batch_stats"]))(v, x)
+    eval_feats = jax.jit(functools.partial(model.apply, train=False))(v, x)
+    # The running stats are random, unrelated to this batch: the two modes must disagree, and
+    # all 20 BN layers (bn1, 2 per block, 3 downsamples) must move their running statistics.
+    assert float(jnp.abs(train_feats[4] - eval_feats[4]).max()) > 1e-3
+    old = jax.tree_util.tree_leaves(v["batch_stats"])
+    new = jax.tree_util.tree_leaves(upd["batch_stats"])
+    assert len(old) == len(new) == 2 * 20
+    assert all(not np.allclose(a, b) for a, b in zip(old, new))
+
+
+def test_upsample_nearest_matches_numpy_repeat():
+    x = np.arange(2 * 3 * 4 * 5, dtype=np.float32).reshape(2, 3, 4, 5)
+    np.testing.assert_array_equal(upsample_nearest2x(x), x.repeat(2, 1).repeat(2, 2))
+
+
+def _features(key, b=2, h=64, w=96, chans=(64, 64, 128, 256, 512)):
+    keys = jax.random.split(key, 5)
+    return tuple(jax.random.normal(k, (b, h // 2 ** (i + 1), w // 2 ** (i + 1), c))
+                 for i, (k, c) in enumerate(zip(keys, chans)))
+
+
+def test_depth_decoder_sigmoid_shapes_order_and_range():
+    feats = _features(jax.random.key(0))
+    dec = DepthDecoder(scales=(3, 0, 1))
+    v = _numpy_variables(dec.init, feats)
+    outs = jax.jit(dec.apply)(v, feats)
+    assert [o.shape for o in outs] == [(2, 8, 12, 1), (2, 64, 96, 1), (2, 32, 48, 1)]
+    for o in outs:
+        assert float(o.min()) > 0.0 and float(o.max()) < 1.0
+    assert set(v["params"]) == {f"upconv_{i}_{j}" for i in range(5) for j in range(2)} | {
+        "head_3", "head_0", "head_1"}
+
+
+def test_depth_decoder_custom_head_applies_activation_to_conv_output():
+    feats = _features(jax.random.key(2), b=1, h=32, w=64)
+    # A head may change the channel count: here it returns the raw conv output beside its
+    # clipped copy, so one compiled decoder shows both what the head sees and what it does.
+    head = lambda y: jnp.concatenate([y, jnp.clip(y, -0.1, 0.1)], axis=-1)  # noqa: E731
+    dec = DepthDecoder(num_output_channels=3, activation=head)
+    v = _numpy_variables(dec.init, feats)
+    assert v["params"]["head_0"]["kernel"].shape == (3, 3, 16, 3)
+    outs = jax.jit(dec.apply)(v, feats)
+    assert [o.shape for o in outs] == [(1, 32 // 2 ** s, 64 // 2 ** s, 6) for s in range(4)]
+    for o in outs:
+        np.testing.assert_array_equal(o[..., 3:], np.clip(o[..., :3], -0.1, 0.1))
+    assert float(jnp.abs(outs[0][..., :3]).max()) > 0.1  # the clip was active somewhere
+
+
+def test_depth_decoder_rejects_sizes_not_multiple_of_32():
+    feats = _features(jax.random.key(0), h=64, w=96)
+    bad = feats[:4] + (jnp.zeros((2, 3, 3, 512)),)
+    with pytest.raises(ValueError, match="multiples of 32"):
+        DepthDecoder().init(jax.random.key(0), bad)
+    with pytest.raises(ValueError, match=r"features\[1\]"):
+        DepthDecoder(num_ch_enc=(64, 256, 512, 1024, 2048)).init(jax.random.key(0), feats)
+
+
+def test_pose_decoder_scaling_and_layout():
+    last = jax.random.uniform(jax.random.key(0), (2, 2, 3, 512))
+    dec = PoseDecoder(num_frames_to_predict_for=2)
+    v = _numpy_variables(dec.init, [[last]])
+    # Zero final kernel: the output is the bias, averaged over H, W, times 0.01, read as
+    # N groups of (axisangle, translation).
+    bias = np.arange(12, dtype=np.float32)
+    v["params"]["pose_2"] = {"kernel": np.zeros((1, 1, 256, 12), np.float32), "bias": bias}
+    axisangle, translation = jax.jit(dec.apply)(v, (last,))  # one encoder output passed directly
+    want = 0.01 * bias.reshape(2, 6)
+    np.testing.assert_allclose(axisangle, np.broadcast_to(want[:, :3], (2, 2, 3)), rtol=1e-6)
+    np.testing.assert_allclose(translation, np.broadcast_to(want[:, 3:], (2, 2, 3)), rtol=1e-6)
+    with pytest.raises(ValueError, match="num_input_features"):
+        dec.apply(v, [[last], [last]])
+
+
+@pytest.mark.slow  # ~20-45 s of XLA compile on 2 cores; the train-step tests differentiate too
+def test_encoder_decoder_gradients_finite():
+    enc, dec = ResnetEncoder(18), DepthDecoder()
+    x = jax.random.uniform(jax.random.key(0), (2, 64, 64, 3))
+    ve = _numpy_variables(functools.partial(enc.init, train=False), x)
+    vd = _numpy_variables(dec.init, jax.eval_shape(functools.partial(enc.apply, train=False),
+                                                   ve, x))
+
+    def loss(params):
+        feats, upd = enc.apply({"params": params[0], "batch_stats": ve["batch_stats"]}, x,
+                               train=True, mutable=["batch_stats"])
+        return sum(jnp.mean(o) for o in dec.apply({"params": params[1]}, feats)), upd
+
+    grads, _ = jax.jit(jax.grad(loss, has_aux=True))((ve["params"], vd["params"]))
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(bool(jnp.isfinite(g).all()) for g in leaves)
+    assert float(jnp.abs(grads[0]["conv1"]["kernel"]).max()) > 0
