@@ -122,7 +122,7 @@ SHARDED = textwrap.dedent("""
     out = {{}}
     for name, devs in (("one", jax.devices()[:1]), ("four", jax.devices())):
         mesh = S.make_mesh(devs)
-        state = S.init_state(m.model, opt, jax.random.key(0), batch.images.shape, mesh)
+        state = S.init_state(m.model, opt, jax.random.key(0), batch, mesh)
         p0 = jax.device_get(state["params"])
         fn = S.make_train_step(m.model, m.objective, opt, mesh)
         state, met = fn(state, S.put_batch(batch, mesh), jax.random.key(1))

@@ -1,7 +1,8 @@
 """Monodepth2's network pair as one Linen module: depth encoder + decoder, separate pose
 encoder (6-channel ResNet on a frame pair) + pose decoder.
 
-`apply(variables, images_aug (B, F, H, W, 3), train=...)` returns `DepthPoseOutputs`; the pose
+`apply(variables, batch, train=...)` reads ``batch.images_aug (B, F, H, W, 3)`` and returns
+`DepthPoseOutputs`; the pose
 encoder runs once per source pair, so with `mutable=['batch_stats']` its running statistics are
 updated once per pair in frame order, as in the reference's sequential calls.
 """
@@ -68,7 +69,8 @@ class Monodepth2Net(nn.Module):
         self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales))
         self.pose = PoseNet(num_layers=self.pose_num_layers)
 
-    def __call__(self, images_aug, train: bool = False):
+    def __call__(self, batch, train: bool = False):
+        images_aug = batch.images_aug
         target = images_aug[:, 0]
         disps = self.depth(target, train=train)
         axisangles, translations = [], []

@@ -87,12 +87,56 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
+class VDNConfig:
+    """Variational Depth Networks and the uncertainty baselines (--method vdn, ...)."""
+    num_samples: int = 10              # posterior samples per training step (S)
+    num_test_samples: int = 100        # samples for the depth variance at evaluation
+    prior: str = "vamp"                # vamp | fixed (TN(0.5, 2.0))
+    num_pseudo_inputs: int = 20        # VampPrior pseudo-images (K)
+    kl_weight: float = 1e-2            # KL weight; both terms are per-pixel means
+    sample_batch: int = 0              # samples per lax.map chunk (0 = one vmap over all S)
+    num_bins: int = 128                # discrete-disparity bins
+    teacher_checkpoint: str = ""       # self-teaching: trained Monodepth2 run
+
+
+@dataclass(frozen=True)
+class PlanesConfig:
+    """Plane fitting: superpixels, Normal-2-Depth, superpixel and normal losses (--method planes;
+    defaults: the paper's 4ch + N2D + continuous + normal loss)."""
+    input_channels: int = 4            # 3 RGB | 4 + superpixel boundaries | 6 + mean colour
+    superpixel_method: str = "felzenszwalb"   # felzenszwalb | slic
+    felzenszwalb_scale: float = 120.0
+    felzenszwalb_sigma: float = 0.8
+    felzenszwalb_min_size: int = 80
+    slic_segments: int = 100
+    slic_compactness: float = 0.9
+    slic_sigma: float = 0.8            # the paper prints 80, most likely a typo for 0.8
+    n2d: bool = True                   # Normal-to-Depth: 3-channel plane head
+    smoothness: str = "continuous"     # monodepth2 | binary | continuous
+    binary_join_threshold: float = 0.0  # > 0: binary mask ignores edges with |dI| below it
+    normal_loss_weight: float = 0.01   # alpha of Eq. 10 (0 = off; needs n2d)
+    normal_loss_kind: str = "l1"       # l1 (Eq. 10) | std (per-superpixel std)
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """Metric scale: velocity / GPS-to-scale supervision."""
+    velocity_weight: float = 0.0       # PackNet velocity term (0.1 in the velocity configs)
+    gps_weight: float = 0.0            # G2S GPS-to-scale term
+    gps_weight_schedule: str = "constant"  # constant | g2s_epoch (exp(epoch - num_epochs + 1))
+    gps_drop_altitude: bool = False    # G2S on the horizontal distance only
+
+
+@dataclass(frozen=True)
 class Config:
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    vdn: VDNConfig = field(default_factory=VDNConfig)
+    planes: PlanesConfig = field(default_factory=PlanesConfig)
+    scale: ScaleConfig = field(default_factory=ScaleConfig)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
@@ -107,11 +151,8 @@ class Config:
                     kwargs[f.name] = tuple(v) if isinstance(v, list) else v
             return cls(**kwargs)
 
-        return Config(data=build(DataConfig, d.get("data", {})),
-                      model=build(ModelConfig, d.get("model", {})),
-                      loss=build(LossConfig, d.get("loss", {})),
-                      optim=build(OptimConfig, d.get("optim", {})),
-                      run=build(RunConfig, d.get("run", {})))
+        return Config(**{f.name: build(f.default_factory, d.get(f.name, {}))
+                         for f in dataclasses.fields(Config)})
 
 
 def replace(cfg: Config, **sections) -> Config:
@@ -148,7 +189,74 @@ def validate(cfg: Config) -> Config:
     if cfg.run.num_processes > 1 and o.batch_size % cfg.run.num_processes:
         raise ConfigError(f"--batch_size={o.batch_size}: must be divisible by "
                           f"--num_processes={cfg.run.num_processes}")
+    _validate_vdn(cfg)
+    _validate_planes(cfg)
+    _validate_scale(cfg)
     return cfg
+
+
+
+def _validate_planes(cfg: Config):
+    p = cfg.planes
+    if p.input_channels not in (3, 4, 6):
+        raise ConfigError(f"--input_channels={p.input_channels}: must be 3, 4 or 6")
+    if p.superpixel_method not in ("felzenszwalb", "slic"):
+        raise ConfigError(f"--superpixel_method={p.superpixel_method}: felzenszwalb or slic")
+    if p.smoothness not in ("monodepth2", "binary", "continuous"):
+        raise ConfigError(f"--smoothness={p.smoothness}: monodepth2, binary or continuous")
+    if p.normal_loss_kind not in ("l1", "std"):
+        raise ConfigError(f"--normal_loss_kind={p.normal_loss_kind}: l1 or std")
+    if p.normal_loss_weight < 0:
+        raise ConfigError(f"--normal_loss_weight={p.normal_loss_weight}: must be >= 0")
+    if p.normal_loss_weight > 0 and not p.n2d and cfg.loss.method == "planes":
+        raise ConfigError(f"--normal_loss_weight={p.normal_loss_weight}: the normal loss acts "
+                          "on plane coefficients and needs --n2d")
+    for name in ("felzenszwalb_scale", "slic_compactness", "felzenszwalb_min_size",
+                 "slic_segments"):
+        if getattr(p, name) <= 0:
+            raise ConfigError(f"--{name}={getattr(p, name)}: must be positive")
+    for name in ("felzenszwalb_sigma", "slic_sigma", "binary_join_threshold"):
+        if getattr(p, name) < 0:
+            raise ConfigError(f"--{name}={getattr(p, name)}: must be >= 0")
+
+
+def _validate_vdn(cfg: Config):
+    v = cfg.vdn
+    if v.num_samples < 1:
+        raise ConfigError(f"--num_samples={v.num_samples}: must be >= 1")
+    if v.num_test_samples < 2:
+        raise ConfigError(f"--num_test_samples={v.num_test_samples}: must be >= 2 (a sample "
+                          "variance)")
+    if v.prior not in ("vamp", "fixed"):
+        raise ConfigError(f"--prior={v.prior}: must be vamp or fixed")
+    if v.prior == "vamp" and v.num_pseudo_inputs < 1:
+        raise ConfigError(f"--num_pseudo_inputs={v.num_pseudo_inputs}: the VampPrior needs >= 1")
+    if v.kl_weight < 0:
+        raise ConfigError(f"--kl_weight={v.kl_weight}: must be >= 0")
+    if v.sample_batch < 0:
+        raise ConfigError(f"--sample_batch={v.sample_batch}: must be >= 0 (0 = all samples)")
+    if v.num_bins < 2:
+        raise ConfigError(f"--num_bins={v.num_bins}: must be >= 2")
+    if cfg.loss.method == "self_teaching" and not v.teacher_checkpoint:
+        raise ConfigError("--teacher_checkpoint=: --method=self_teaching needs a trained "
+                          "Monodepth2 run directory")
+
+
+def _validate_scale(cfg: Config):
+    s = cfg.scale
+    for name in ("velocity_weight", "gps_weight"):
+        if getattr(s, name) < 0:
+            raise ConfigError(f"--{name}={getattr(s, name)}: must be >= 0")
+    if s.gps_weight_schedule not in ("constant", "g2s_epoch"):
+        raise ConfigError(f"--gps_weight_schedule={s.gps_weight_schedule}: constant or g2s_epoch")
+    if s.gps_weight > 0 and cfg.data.dataset == "kitti_odom":
+        raise ConfigError(f"--gps_weight={s.gps_weight}: KITTI odometry has no GPS (use "
+                          "--velocity_weight, whose speed comes from the odometry poses)")
+    if s.gps_weight > 0 and s.gps_weight_schedule == "g2s_epoch":
+        # The objective takes the epoch as an argument; the train step does not pass one yet.
+        raise ConfigError("--gps_weight_schedule=g2s_epoch: not available in training yet "
+                          "(the train step does not pass the epoch to the objective); use "
+                          "constant")
 
 
 def lr_boundaries(optim: OptimConfig, steps_per_epoch: int) -> dict:

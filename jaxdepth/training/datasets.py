@@ -30,6 +30,7 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
         root, num_sequences=cfg.data.synthetic_sequences,
         frames_per_sequence=cfg.data.synthetic_frames, width=cfg.data.synthetic_width,
         height=cfg.data.synthetic_height, seed=cfg.run.seed, jpg=cfg.data.img_ext == ".jpg",
+        val_sequences=1, test_sequences=max(1, cfg.data.synthetic_sequences // 5),
         progress=progress)
     return root
 
@@ -66,6 +67,10 @@ def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, *
     if train:
         common["augment"] = AugmentSettings(color_jitter=d.color_jitter, flip=d.flip,
                                             zoom_prob=d.zoom_prob)
+    if cfg.loss.method == "planes":  # the target frame's superpixels, when the variant uses them
+        from jaxdepth.training.planes_method import superpixel_settings
+
+        common["superpixels"] = superpixel_settings(cfg)
     common.update(kwargs)
     if d.dataset in ("kitti", "synthetic"):
         return KITTIRawDataset(d.data_path, split_file=split_path, load_depth_gt=depth_gt,
@@ -75,13 +80,51 @@ def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, *
     raise ConfigError(f"--dataset={d.dataset}: unknown (kitti, kitti_odom, synthetic)")
 
 
+def scale_options(cfg: Config) -> dict:
+    """Dataset options the metric-scale terms need: oxts speed, timestamps and GPS (KITTI
+    odometry: speed from its poses)."""
+    if not (cfg.scale.velocity_weight > 0 or cfg.scale.gps_weight > 0):
+        return {}
+    return {"load_poses": True} if cfg.data.dataset == "kitti_odom" else {"load_oxts": True}
+
+
+class RelativeTimes:
+    """A dataset whose samples carry timestamps relative to their target frame.
+
+    Absolute KITTI times (~1.3e9 s) keep no sub-second precision once the train step holds the
+    batch in float32 (spacing 128 s); relative ones (< 1 s) keep ~1e-7 s.
+    """
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+
+    def __len__(self):
+        return len(self.dataset)
+
+    def __getattr__(self, name):  # the wrapped dataset's attributes (bad_samples, lines, ...)
+        if name == "dataset":
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+    def load(self, index: int, epoch: int = 0):
+        sample = self.dataset.load(index, epoch)
+        if sample.timestamps is not None:
+            sample.timestamps = sample.timestamps - sample.timestamps[0]
+        return sample
+
+    def __getitem__(self, index: int):
+        return self.load(index, 0)
+
+
 def build_loaders(cfg: Config) -> Loaders:
     if cfg.data.dataset == "synthetic":
         ensure_synthetic(cfg, progress=cfg.run.progress)
     if not os.path.isdir(cfg.data.data_path):
         raise ConfigError(f"--data_path={cfg.data.data_path}: no such directory")
     pc, pi = jax.process_count(), jax.process_index()
-    train_ds = make_dataset(cfg, split_file(cfg, "train"), train=True)
+    train_ds = make_dataset(cfg, split_file(cfg, "train"), train=True, **scale_options(cfg))
+    if scale_options(cfg):
+        train_ds = RelativeTimes(train_ds)
     bs = cfg.optim.batch_size
     if len(train_ds) < bs:
         raise ConfigError(f"--batch_size={bs}: larger than the training split "

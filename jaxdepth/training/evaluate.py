@@ -55,8 +55,7 @@ def predict_split(method, variables, cfg: Config, data_path: str, split_file: st
     disps = []
     for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="predict",
                       unit="batch"):
-        disp, _ = method.predict(variables, batch.images[:, 0])
-        disps.extend(disp[..., 0])
+        disps.extend(method.predict(variables, batch.images[:, 0])["disp"][..., 0])
     return disps
 
 
@@ -100,11 +99,22 @@ def evaluate_predictions(gts, pred_depths, crop: Optional[str], scaling: str) ->
 
 
 def format_table(rows: Dict[str, Dict], title: str = "") -> str:
-    """Rows name -> metrics dict as a fixed-width table (lower is better, except a1..a3)."""
+    """Rows name -> metrics dict as a fixed-width table (lower is better, except a1..a3), plus
+    the mean and relative spread of the per-image scale ratio median(gt) / median(pred),
+    measured before any scaling (about 1 for a metric model), where the rows have it."""
+    ratio = any("scale_ratio_mean" in r for r in rows.values())
     head = f"{'':28s}" + "".join(f"{m:>10s}" for m in METRIC_NAMES)
+    head += f"{'sr_mean':>10s}{'sr_std':>10s}" if ratio else ""
     lines = [title, head] if title else [head]
     for name, res in rows.items():
-        lines.append(f"{name:28s}" + "".join(f"{res[m]:10.4f}" for m in METRIC_NAMES))
+        line = f"{name:28s}" + "".join(f"{res[m]:10.4f}" for m in METRIC_NAMES)
+        if ratio:
+            line += "".join(f"{res[k]:10.4f}" if k in res else f"{'-':>10s}"
+                            for k in ("scale_ratio_mean", "scale_ratio_std"))
+        lines.append(line)
+    if ratio:
+        lines.append("sr_mean, sr_std: per-image ratio median(gt) / median(pred) before scaling; "
+                     "mean over images, std / median")
     return "\n".join(lines)
 
 
@@ -161,7 +171,8 @@ def evaluate_after_training(cfg: Config) -> Dict:
     sr = res["scale_ratio"]
     if sr:
         print(f"per-image scale ratio median(gt)/median(pred): mean "
-              f"{sr.get('scale_ratio_median', float('nan')):.3f}, std "
+              f"{sr.get('scale_ratio_mean', float('nan')):.3f}, median "
+              f"{sr.get('scale_ratio_median', float('nan')):.3f}, std / median "
               f"{sr.get('scale_ratio_std', float('nan')):.3f}")
     with open(os.path.join(cfg.run.run_dir, "eval_test.json"), "w") as f:
         json.dump({k: {m: float(v) for m, v in r.items()} for k, r in res["rows"].items()}, f,

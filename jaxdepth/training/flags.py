@@ -65,11 +65,51 @@ _HELP = {
     "num_processes": "multi-host: number of processes",
     "process_id": "multi-host: index of this process",
     "evaluate_after": "evaluate on the test split after training and print a table",
+    # metric scale (any method): velocity / GPS-to-scale terms on the pose translations
+    "velocity_weight": "weight of PackNet's velocity term | ||t|| - |v| dt | (0 = off; 0.1 in "
+                       "PackNet); needs oxts speed and timestamps",
+    "gps_weight": "weight of the G2S GPS-to-scale term (||G|| / ||t|| - 1)^2 (0 = off); needs "
+                  "oxts GPS",
+    "gps_weight_schedule": "G2S weight: constant | g2s_epoch (times exp(epoch - num_epochs + 1), "
+                           "the reference's schedule)",
+    "gps_drop_altitude": "G2S on the horizontal distance only (camera x, z vs east, north)",
+    # VDN and the uncertainty baselines (--method vdn | photometric_uncertainty | discrete |
+    # self_teaching)
+    "num_samples": "VDN: posterior samples per training step (S)",
+    "num_test_samples": "VDN: posterior samples for the depth variance at evaluation",
+    "prior": "VDN prior: vamp (VampPrior over --num_pseudo_inputs pseudo-images) | fixed "
+             "(truncated normal, loc 0.5, scale 2.0)",
+    "num_pseudo_inputs": "VDN: number of VampPrior pseudo-images (K)",
+    "kl_weight": "VDN: weight of the KL term; KL and photometric term are both means over "
+                 "pixels, so 1 is the exact ELBO of the likelihood exp(-sum of errors)",
+    "sample_batch": "VDN: posterior samples per rematerialised lax.map chunk (0 = one vmap "
+                    "over all samples; smaller values trade time for memory)",
+    "num_bins": "discrete: number of disparity bins",
+    "teacher_checkpoint": "self_teaching: run directory of the trained Monodepth2 teacher",
+    # plane fitting (--method planes)
+    "input_channels": "planes: depth-encoder input, 3 (RGB) | 4 (RGB + superpixel boundary map) "
+                      "| 6 (RGB + per-superpixel mean colour)",
+    "superpixel_method": "planes: felzenszwalb | slic (cached by bin/precompute_superpixels.py, "
+                         "else computed while loading)",
+    "felzenszwalb_scale": "planes: Felzenszwalb scale (larger = larger superpixels)",
+    "felzenszwalb_sigma": "planes: Felzenszwalb Gaussian pre-smoothing",
+    "felzenszwalb_min_size": "planes: Felzenszwalb minimum superpixel size (pixels)",
+    "slic_segments": "planes: SLIC number of segments",
+    "slic_compactness": "planes: SLIC compactness",
+    "slic_sigma": "planes: SLIC Gaussian pre-smoothing (the paper prints 80, likely a typo "
+                  "for 0.8)",
+    "n2d": "planes: Normal-to-Depth, a 3-channel plane head whose inverse depth n^T K^-1 p "
+           "replaces the disparity head",
+    "smoothness": "planes: smoothness term, monodepth2 (edge-aware) | binary (Eq. 7) | "
+                  "continuous (Eq. 8)",
+    "binary_join_threshold": "planes: binary mask keeps smoothing across superpixel edges whose "
+                             "image gradient is below this (0 = Eq. 7)",
+    "normal_loss_weight": "planes: weight alpha of the normal loss (Eq. 10); 0 disables it",
+    "normal_loss_kind": "planes: l1 (Eq. 10) | std (per-superpixel standard deviation)",
 }
 
-_SECTIONS = (("data", cfg_lib.DataConfig), ("model", cfg_lib.ModelConfig),
-             ("loss", cfg_lib.LossConfig), ("optim", cfg_lib.OptimConfig),
-             ("run", cfg_lib.RunConfig))
+# one flag per field of every Config section (field names are unique across sections)
+_SECTIONS = tuple((f.name, f.default_factory) for f in dataclasses.fields(cfg_lib.Config))
 
 
 def _define(name, default, help_):

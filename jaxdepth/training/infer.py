@@ -39,7 +39,7 @@ def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = T
         rgb = io.read_rgb(path)
         h0, w0 = rgb.shape[:2]
         x = cv2.resize(rgb, (cfg.data.width, cfg.data.height), interpolation=cv2.INTER_AREA)
-        disp, _ = method.predict(variables, (x.astype(np.float32) / 255.0)[None])
+        disp = method.predict(variables, (x.astype(np.float32) / 255.0)[None])["disp"]
         disp = cv2.resize(disp[0, ..., 0], (w0, h0), interpolation=cv2.INTER_LINEAR)
         depth = (1.0 / np.maximum(disp, 1e-8)).astype(np.float32)
         stem = os.path.join(output_dir, os.path.splitext(os.path.basename(path))[0])

@@ -27,7 +27,9 @@ class TrainingDiverged(RuntimeError):
 
 def maybe_init_distributed(run_cfg):
     """jax.distributed.initialize from flags when more than one process is asked for."""
-    if run_cfg.num_processes > 1 and jax.process_count() == 1:
+    if run_cfg.num_processes > 1 and not jax.distributed.is_initialized():
+        # CPU processes exchange gradients through gloo (ignored by GPU / TPU backends).
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(coordinator_address=run_cfg.coordinator_address,
                                    num_processes=run_cfg.num_processes,
                                    process_id=run_cfg.process_id)
@@ -73,20 +75,23 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
     method = methods.get(cfg)
     optimizer, schedule = step_lib.make_optimizer(cfg, steps_per_epoch)
     global_bs = cfg.optim.batch_size
-    sample_shape = (global_bs, len(cfg.data.frame_ids), cfg.data.height, cfg.data.width, 3)
+    # Shapes of one global batch (this process's slice, scaled up), for init and restore.
+    local = step_lib.batch_spec(next(iter(train_loader.epoch(0))))
+    sample = jax.tree.map(lambda s: jax.ShapeDtypeStruct((global_bs,) + s.shape[1:], s.dtype),
+                          local)
     checkpointer = ckpt_lib.Checkpointer(cfg.run.run_dir, keep=cfg.run.keep_checkpoints)
     logger = RunLogger(cfg.run.run_dir, enabled=is_main)
 
     start_step = 0
     if cfg.run.resume and checkpointer.latest_step() is not None:
-        target = step_lib.abstract_state(method.model, optimizer, sample_shape, mesh)
+        target = step_lib.abstract_state(method.model, optimizer, sample, mesh)
         state, meta = checkpointer.restore(target)
         start_step = int(meta["step"])
         if is_main:
             print(f"resumed from step {start_step} ({checkpointer.run_dir}/checkpoints)")
     else:
         state = step_lib.init_state(method.model, optimizer, jax.random.key(cfg.run.seed),
-                                    sample_shape, mesh)
+                                    sample, mesh)
         state = method.load_pretrained(state, cfg)
 
     step_fn = step_lib.make_train_step(method.model, method.objective, optimizer, mesh)
@@ -131,7 +136,8 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                 bar.update(1)
                 if cfg.run.image_every and step % cfg.run.image_every == 0 and is_main:
                     logger.images(step, method.visualize(state, batch))
-                if cfg.run.val_every and step % cfg.run.val_every == 0 and loaders.val is not None:
+                if cfg.run.val_every and step % cfg.run.val_every == 0 and loaders.val is not None \
+                        and jax.process_count() == 1:
                     val = method.validate(state, loaders.val, cfg)
                     logger.scalars(step, val, prefix="val")
                     checkpointer.save(step, state, meta(step, epoch, {**metrics, **val}))
@@ -144,7 +150,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
         if checkpointer.latest_step() != step:
             checkpointer.save(step, state, meta(step, final_epoch, last_metrics))
         val = {}
-        if loaders.val is not None and cfg.run.val_every:
+        if loaders.val is not None and cfg.run.val_every and jax.process_count() == 1:
             val = method.validate(state, loaders.val, cfg)
             logger.scalars(step, val, prefix="val")
             checkpointer.save_if_best(step, inference_variables(state),

@@ -1,10 +1,14 @@
-"""Training methods chosen once at set-up: a network, its objective, and how to predict,
-validate and visualise with it. Variants are separate entries here, never branches inside a
-loss (``--method monodepth2``; later issues register their own)."""
+"""Training methods, chosen once at set-up by ``--method``: a network, its objective, and how
+to predict, validate and visualise with it. Variants are separate `Method` subclasses
+registered here, never branches inside one loss.
+
+A method module adds itself with ``@register("name")`` on a `Method` subclass and is imported
+by `get` (see `_MODULES`), so adding a method touches one line here.
+"""
 from __future__ import annotations
 
-import dataclasses
-from typing import Callable
+import importlib
+from typing import Dict
 
 import jax
 import jax.numpy as jnp
@@ -13,70 +17,108 @@ import numpy as np
 from jaxdepth import geometry, metrics, photometric
 from jaxdepth.models.monodepth2_net import Monodepth2Net
 from jaxdepth.objectives import monodepth2 as md2
+from jaxdepth.objectives import scale as scale_terms
 from jaxdepth.training.config import Config, ConfigError
 from jaxdepth.training.logging import colormap
 
+_REGISTRY: Dict[str, type] = {}
+# modules that register further methods (imported on demand by `get`)
+_MODULES: Dict[str, str] = {
+    "vdn": "jaxdepth.training.vdn_method",
+    "photometric_uncertainty": "jaxdepth.training.vdn_method",
+    "discrete": "jaxdepth.training.vdn_method",
+    "self_teaching": "jaxdepth.training.vdn_method",
+    "planes": "jaxdepth.training.planes_method",
+}
 
-@dataclasses.dataclass
+
+def register(name: str):
+    def deco(cls):
+        _REGISTRY[name] = cls
+        cls.name = name
+        return cls
+
+    return deco
+
+
+@register("monodepth2")
 class Method:
-    name: str
-    model: object
-    objective: Callable
-    cfg: Config
-    _predict: Callable = None
-    _visualize: Callable = None
+    """Monodepth2 (and the base of the other methods).
 
-    def __post_init__(self):
+    Subclasses override `build_model`, `build_objective` and, when their outputs differ,
+    `_predict_fn` (eval-mode outputs as a dict with at least 'disp' and 'depth',
+    optionally 'uncertainty') and `_visualize_fn`.
+    """
+
+    name = "monodepth2"
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.model = self.build_model(cfg)
+        # Metric-scale terms (velocity / GPS) add to any method's objective, chosen here once.
+        self.objective = scale_terms.with_scale_terms(self.build_objective(cfg), cfg)
+        self._predict = jax.jit(self._predict_fn)
+        self._visualize = jax.jit(self._visualize_fn)
+
+    # -- what subclasses change
+    def build_model(self, cfg: Config):
+        return Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
+                             pose_num_layers=cfg.model.pose_num_layers,
+                             scales=tuple(cfg.model.scales))
+
+    def build_objective(self, cfg: Config):
+        return md2.make_objective(cfg)
+
+    def _predict_fn(self, variables, image):
         cfg = self.cfg
+        sig = self.model.apply(variables, image, train=False, method="predict_depth")[0]
+        disp, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
+        return {"disp": disp, "depth": depth}
 
-        def predict_disp(variables, image):
-            sig = self.model.apply(variables, image, train=False, method="predict_depth")[0]
-            disp, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
-            return disp, depth
+    def _visualize_fn(self, variables, batch):
+        cfg = self.cfg
+        outputs = self.model.apply(variables, batch, train=False)
+        sig = outputs.disps[0]
+        _, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
+        T = md2.source_poses(outputs.axisangle, outputs.translation, cfg.data.frame_ids)
+        reproj = md2.reprojection_errors(batch.images, depth, batch.K, T, cfg.loss.ssim_alpha)
+        ident = md2.identity_errors(batch.images, cfg.loss.ssim_alpha)
+        _, mask = photometric.min_reprojection(reproj, ident if cfg.loss.automask else None)
+        return {"disparity": sig[..., 0], "automask": mask[..., 0]}
 
-        def visualize(variables, batch):
-            outputs = self.model.apply(variables, batch.images_aug, train=False)
-            sig = outputs.disps[0]
-            _, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
-            T = md2.source_poses(outputs.axisangle, outputs.translation, cfg.data.frame_ids)
-            reproj = md2.reprojection_errors(batch.images, depth, batch.K, T, cfg.loss.ssim_alpha)
-            ident = md2.identity_errors(batch.images, cfg.loss.ssim_alpha)
-            _, mask = photometric.min_reprojection(reproj, ident if cfg.loss.automask else None)
-            return sig[..., 0], mask[..., 0]
-
-        self._predict = jax.jit(predict_disp)
-        self._visualize = jax.jit(visualize)
-
+    # -- shared behaviour
     @staticmethod
     def variables(state):
         return {"params": state["params"], "batch_stats": state["batch_stats"]}
 
-    def predict(self, variables, images):
-        """images (B, H, W, 3) -> (scaled disparity, depth), each (B, H, W, 1) numpy."""
-        disp, depth = self._predict(variables, jnp.asarray(images))
-        return np.asarray(disp), np.asarray(depth)
+    def predict(self, variables, images) -> dict:
+        """images (B, H, W, 3) -> dict of numpy (B, H, W, 1) maps: scaled 'disp', 'depth'
+        (and 'uncertainty' for uncertainty methods)."""
+        return {k: np.asarray(v) for k, v in self._predict(variables, jnp.asarray(images)).items()}
 
     def load_pretrained(self, state, cfg: Config):
         """Replaces both encoders' parameters with ImageNet weights from --weights_init."""
         if not cfg.model.weights_init:
             return state
-        from jaxdepth.models import convert
+        from jaxdepth.models.pretrained import apply_imagenet_weights
 
-        return convert.apply_imagenet_weights(state, cfg.model.weights_init,
+        return apply_imagenet_weights(state, cfg.model.weights_init,
                                               num_layers=cfg.model.num_layers,
                                               pose_num_layers=cfg.model.pose_num_layers)
 
     def visualize(self, state, batch) -> dict:
-        """Pictures of the first sample: input, colour-mapped disparity, automask."""
-        one = jax.tree.map(lambda x: x[:1], batch)
-        sig, mask = self._visualize(self.variables(state), jax.tree.map(jnp.asarray, one))
-        return {"input": np.asarray(batch.images[0, 0]),
-                "disparity": colormap(np.asarray(sig[0])),
-                "automask": np.asarray(mask[0], np.float32)}
+        """Pictures of the first sample: the input and colour-mapped / [0, 1] maps."""
+        one = jax.tree.map(lambda x: jnp.asarray(x[:1]), batch)
+        maps = self._visualize(self.variables(state), one)
+        out = {"input": np.asarray(batch.images[0, 0])}
+        for k, v in maps.items():
+            v = np.asarray(v[0])
+            out[k] = v.astype(np.float32) if k.endswith("mask") else colormap(v)
+        return out
 
     def validate(self, state, loader, cfg: Config) -> dict:
         """Median-scaled depth metrics on the validation split (its depth_gt at training
-        resolution; capped at 80 m, no crop — an indicative number, not the Eigen protocol)."""
+        resolution, capped at 80 m, no crop: an indicative number, not the Eigen protocol)."""
         variables = self.variables(state)
         gts, preds = [], []
         for i, batch in enumerate(loader.epoch(0)):
@@ -84,7 +126,7 @@ class Method:
                 break
             if batch.depth_gt is None:
                 return {}
-            _, depth = self.predict(variables, batch.images[:, 0])
+            depth = self.predict(variables, batch.images[:, 0])["depth"]
             gts.extend(np.asarray(batch.depth_gt))
             preds.extend(depth[..., 0])
         if not gts:
@@ -94,12 +136,15 @@ class Method:
         return {k: float(res[k]) for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1")}
 
 
+def available():
+    return sorted(set(_REGISTRY) | set(_MODULES))
+
+
 def get(cfg: Config) -> Method:
     """The method named by --method."""
     name = cfg.loss.method
-    if name == "monodepth2":
-        model = Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
-                              pose_num_layers=cfg.model.pose_num_layers,
-                              scales=tuple(cfg.model.scales))
-        return Method(name, model, md2.make_objective(cfg), cfg)
-    raise ConfigError(f"--method={name}: unknown (available: monodepth2)")
+    if name not in _REGISTRY and name in _MODULES:
+        importlib.import_module(_MODULES[name])
+    if name not in _REGISTRY:
+        raise ConfigError(f"--method={name}: unknown (available: {', '.join(available())})")
+    return _REGISTRY[name](cfg)

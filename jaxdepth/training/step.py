@@ -37,9 +37,14 @@ def make_optimizer(cfg: Config, steps_per_epoch: int):
     return optax.adam(schedule), schedule
 
 
+def batch_spec(batch):
+    """ShapeDtypeStructs of a (numpy or device) batch: what initialisation needs."""
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), batch)
+
+
 def _state_init_fn(model, optimizer):
-    def init(key, x):
-        variables = model.init(key, x, train=False)
+    def init(key, batch):
+        variables = model.init(key, batch, train=False)
         params = variables["params"]
         return {"params": params, "batch_stats": variables.get("batch_stats", {}),
                 "opt_state": optimizer.init(params), "step": jnp.zeros((), jnp.int32)}
@@ -47,20 +52,25 @@ def _state_init_fn(model, optimizer):
     return init
 
 
-def init_state(model, optimizer, key, sample_shape, mesh=None):
+def _zeros_like_spec(spec):
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), spec)
+
+
+def init_state(model, optimizer, key, sample_batch, mesh=None):
     """Initialises params / batch_stats / Adam state (replicated on the mesh if given).
 
-    sample_shape: shape of ``batch.images_aug`` (B, F, H, W, 3).
+    sample_batch: a Batch (arrays or `batch_spec`); only shapes and dtypes are used.
     """
-    x = jnp.zeros(sample_shape, jnp.float32)
+    spec = batch_spec(sample_batch)
     out = shardings(mesh)[0] if mesh is not None else None
-    return jax.jit(_state_init_fn(model, optimizer), out_shardings=out)(key, x)
+    init = _state_init_fn(model, optimizer)
+    return jax.jit(lambda k: init(k, _zeros_like_spec(spec)), out_shardings=out)(key)
 
 
-def abstract_state(model, optimizer, sample_shape, mesh=None):
+def abstract_state(model, optimizer, sample_batch, mesh=None):
     """Shapes / dtypes (/ shardings) of the state, the target for restoring checkpoints."""
-    x = jax.ShapeDtypeStruct(sample_shape, jnp.float32)
-    tree = jax.eval_shape(_state_init_fn(model, optimizer), jax.random.key(0), x)
+    tree = jax.eval_shape(_state_init_fn(model, optimizer), jax.random.key(0),
+                          batch_spec(sample_batch))
     if mesh is None:
         return tree
     repl = shardings(mesh)[0]
@@ -71,7 +81,8 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None):
     """Returns ``step(state, batch, key) -> (state, metrics)``, jitted, state donated.
 
     objective(outputs, batch, key) -> (loss, aux scalars); `outputs` is what
-    ``model.apply(variables, batch.images_aug, train=True)`` returns. The key is folded with the
+    ``model.apply(variables, batch, train=True)`` returns (models read the fields they need:
+    ``images_aug``, ``K``, ``superpixels`` ...). The key is folded with the
     step counter inside, so the same seed gives the same noise at the same step.
     """
 
@@ -81,7 +92,7 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None):
         def loss_fn(params):
             outputs, new_vars = model.apply(
                 {"params": params, "batch_stats": state["batch_stats"]},
-                batch.images_aug, train=True, mutable=["batch_stats"])
+                batch, train=True, mutable=["batch_stats"])
             loss, aux = objective(outputs, batch, key)
             return loss, (aux, new_vars["batch_stats"])
 
