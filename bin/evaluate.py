@@ -3,8 +3,11 @@
   python bin/evaluate.py --checkpoint runs/kitti_mono --data_path kitti_data --split eigen
   python bin/evaluate.py --checkpoint runs/synthetic --data_path data/synthetic_driving \
       --split_file data/synthetic_driving/splits/test_files.txt --scaling both --baselines
+  python bin/evaluate.py --checkpoint runs/synthetic_vdn --data_path data/synthetic_driving \
+      --split_file data/synthetic_driving/splits/test_files.txt --uncertainty --output r.json
 """
 import json
+import os
 import sys
 
 from absl import app, flags
@@ -25,6 +28,12 @@ flags.DEFINE_string("train_split_file", "", "training split for the mean-depth-m
 flags.DEFINE_string("img_ext", "", "image extension (default: detected)")
 flags.DEFINE_integer("batch_size", 4, "prediction batch size")
 flags.DEFINE_string("output", "", "write the results as JSON here")
+flags.DEFINE_bool("uncertainty", False, "add AUSE / AURG (abs_rel, rmse, a1) to the table and "
+                  "write sparsification PNGs next to --output (else into the run directory)")
+flags.DEFINE_integer("num_test_samples", 0, "VDN: posterior samples for the depth variance "
+                     "(0 = the checkpoint's --num_test_samples)")
+flags.DEFINE_bool("materials", False, "with --uncertainty on synthetic data: uncertainty on "
+                  "textureless vs textured materials (also <output>_materials.json)")
 FLAGS = flags.FLAGS
 
 
@@ -39,6 +48,8 @@ def main(argv):
 
     if not FLAGS.split_file and not FLAGS.split:
         sys.exit("evaluate.py: give --split or --split_file")
+    stem = os.path.splitext(FLAGS.output)[0]
+    plot_dir = os.path.dirname(os.path.abspath(FLAGS.output)) if FLAGS.output else FLAGS.checkpoint
     try:
         split_file = FLAGS.split_file or str(shipped_split_file(FLAGS.split))
         res = evaluate_checkpoint(
@@ -46,7 +57,9 @@ def main(argv):
             gt=FLAGS.gt or DEFAULT_GT.get(FLAGS.split, "velodyne"), gt_file=FLAGS.gt_depths,
             scaling=FLAGS.scaling, baselines=FLAGS.baselines,
             train_split_file=FLAGS.train_split_file, batch_size=FLAGS.batch_size,
-            img_ext=FLAGS.img_ext)
+            img_ext=FLAGS.img_ext, uncertainty=FLAGS.uncertainty, plot_dir=plot_dir,
+            plot_prefix=os.path.basename(stem) + "_sparsification" if stem else "sparsification",
+            num_test_samples=FLAGS.num_test_samples, materials=FLAGS.materials)
     except (FileNotFoundError, ValueError) as e:
         sys.exit(f"evaluate.py: {e}")
     print(res["table"])
@@ -54,6 +67,11 @@ def main(argv):
         with open(FLAGS.output, "w") as f:
             json.dump({k: {m: float(v) for m, v in r.items()} for k, r in res["rows"].items()},
                       f, indent=2)
+        if res["materials"]:
+            with open(stem + "_materials.json", "w") as f:
+                json.dump(res["materials"], f, indent=2)
+    for path in res["plots"]:
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,10 @@ _EXPORTS = {
                     "smoothness"),
     "metrics": ("depth_errors", "garg_crop_mask", "eigen_crop_mask", "valid_depth_mask",
                 "median_scale", "evaluate_depth"),
+    # truncnorm's sample / log_prob / mean ... are too generic to stand alone at the top
+    # level: use `jaxdepth.truncnorm.sample`; only the VDN-specific mode is flat.
+    "truncnorm": ("depth_mode",),
+    "priors": ("fixed_prior", "fixed_prior_log_prob", "vamp_prior_log_prob", "kl_monte_carlo"),
 }
 _OWNER = {name: module for module, names in _EXPORTS.items() for name in names}
 

@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# The uncertainty metrics' public name is metrics.sparsification (DESIGN.md); they live in
+# their own module.
+from jaxdepth.sparsification import sparsification  # noqa: F401  (re-export)
+
 # Fractional crop bounds (rows top, rows bottom, cols left, cols right), truncated with int().
 GARG_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
 EIGEN_CROP = (0.3324324, 0.91351351, 0.0359477, 0.96405229)
@@ -100,10 +104,11 @@ def evaluate_depth(gt_depths, pred_depths, crop="garg", min_depth=1e-3, max_dept
     Per image: valid_depth_mask(gt, min_depth, max_depth, crop); with scaling="median" the
     prediction is multiplied by median_scale over the valid pixels ("none": left as is);
     then clamped to [min_depth, max_depth]; then depth_errors.
-    Returns dict: the seven metrics averaged over images, 'scale_ratio_median' (median of
-    the per-image ratios), 'scale_ratio_std' (standard deviation of ratios / median, the
-    relative spread Monodepth2's evaluation reports; 1 and 0 for scaling="none"), and
-    'num_images'.
+    Returns dict: the seven metrics averaged over images; the per-image ratio
+    median(gt) / median(pred) over the valid pixels, measured for either scaling (with "none"
+    it says how metric the model is): 'scale_ratio_median' (median over images),
+    'scale_ratio_mean', 'scale_ratio_std' (standard deviation of ratios / median, the relative
+    spread Monodepth2's evaluation reports); and 'num_images'.
     """
     if scaling not in ("median", "none"):
         raise ValueError(f"evaluate_depth: scaling must be 'median' or 'none', got {scaling!r}")
@@ -123,13 +128,14 @@ def evaluate_depth(gt_depths, pred_depths, crop="garg", min_depth=1e-3, max_dept
         if not mask.any():
             raise ValueError(f"evaluate_depth: image {i} has no valid ground-truth pixel")
         gt_v, pred_v = gt[mask], pred[mask]
-        ratio = median_scale(gt_v, pred_v) if scaling == "median" else 1.0
+        ratio = median_scale(gt_v, pred_v)
         ratios.append(ratio)
-        pred_v = np.clip(pred_v * ratio, min_depth, max_depth)
+        pred_v = np.clip(pred_v * (ratio if scaling == "median" else 1.0), min_depth, max_depth)
         per_image.append(depth_errors(gt_v, pred_v))
     result = {k: float(np.mean([m[k] for m in per_image])) for k in METRIC_NAMES}
     median_ratio = float(np.median(ratios))
     result["scale_ratio_median"] = median_ratio
+    result["scale_ratio_mean"] = float(np.mean(ratios))
     result["scale_ratio_std"] = float(np.std(np.asarray(ratios) / median_ratio))
     result["num_images"] = len(per_image)
     return result

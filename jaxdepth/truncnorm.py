@@ -39,7 +39,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import erf, erfcx, log_ndtr, ndtri_exp
+from jax.scipy.special import erf, erfcx, log_ndtr, ndtri
+
+try:
+    from jax.scipy.special import ndtri_exp
+except ImportError:  # jax < 0.12 has no ndtri_exp
+    ndtri_exp = None
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
@@ -50,6 +55,36 @@ _GL_X, _GL_W = (_GL_X + 1.0) / 2.0, _GL_W / 2.0
 # and the tail sampler starts Newton from y = 0 (the exponential-tail solution) instead.
 _TAIL_START = 8.0
 _NEWTON_STEPS = 4
+
+
+@jax.custom_jvp
+def _ndtri_exp_fallback(y):
+    """ndtri(exp(y)) for y <= -0.5, for jax versions without `jax.scipy.special.ndtri_exp`.
+
+    exp(y) underflows float32 below y ~ -87 (and ndtri loses accuracy in the denormals), so
+    below y = -60 the start is the asymptotic root of log Phi(x) ~ -x^2/2 - log(-x) - log
+    sqrt(2 pi); Newton steps on log_ndtr(x) = y then refine either start.
+    """
+    x = ndtri(jnp.exp(jnp.maximum(y, -60.0)))
+    t = jnp.sqrt(jnp.maximum(-2.0 * y - 2.0 * _LOG_SQRT_2PI, 1.0))
+    x = jnp.where(y > -60.0, x, -jnp.sqrt(jnp.maximum(t * t - 2.0 * jnp.log(t), 1.0)))
+    for _ in range(3):
+        # f(x) = log_ndtr(x) - y, f'(x) = phi(x) / Phi(x)
+        slope = jnp.exp(-0.5 * x * x - _LOG_SQRT_2PI - log_ndtr(x))
+        x = x - (log_ndtr(x) - y) / slope
+    return x
+
+
+@_ndtri_exp_fallback.defjvp
+def _ndtri_exp_fallback_jvp(primals, tangents):
+    (y,), (dy,) = primals, tangents
+    x = _ndtri_exp_fallback(y)
+    # dx/dy = Phi(x) / phi(x), from the implicit equation log Phi(x) = y
+    return x, dy * jnp.exp(log_ndtr(x) + 0.5 * x * x + _LOG_SQRT_2PI)
+
+
+if ndtri_exp is None:
+    ndtri_exp = _ndtri_exp_fallback
 
 
 def _float_dtype(*args):

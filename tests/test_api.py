@@ -3,7 +3,7 @@ import subprocess
 import sys
 
 import jaxdepth
-from jaxdepth import geometry, metrics, photometric
+from jaxdepth import geometry, metrics, photometric, priors, sparsification, truncnorm
 
 EXPECTED = {
     geometry: ["backproject", "bilinear_sample", "disp_to_depth", "invert_K", "pixel_grid",
@@ -12,6 +12,8 @@ EXPECTED = {
                   "smoothness", "ssim"],
     metrics: ["depth_errors", "eigen_crop_mask", "evaluate_depth", "garg_crop_mask",
               "median_scale", "valid_depth_mask"],
+    truncnorm: ["depth_mode"],
+    priors: ["fixed_prior", "fixed_prior_log_prob", "kl_monte_carlo", "vamp_prior_log_prob"],
 }
 
 
@@ -24,6 +26,14 @@ def test_exported_names_are_pinned():
     assert set(jaxdepth.__all__) <= set(dir(jaxdepth))
     for module in EXPECTED:
         assert getattr(jaxdepth, module.__name__.rsplit(".", 1)[1]) is module
+
+
+def test_probability_modules_and_the_sparsification_name():
+    """The whole truncnorm API stays reachable as a module; the uncertainty metric's public
+    name is metrics.sparsification (the function of jaxdepth.sparsification)."""
+    for name in ("sample", "log_prob", "cdf", "ppf", "mean", "variance", "depth_mode"):
+        assert callable(getattr(jaxdepth.truncnorm, name)), name
+    assert metrics.sparsification is sparsification.sparsification
 
 
 def test_unknown_name_raises_attribute_error():

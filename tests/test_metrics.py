@@ -137,7 +137,9 @@ def test_evaluate_depth_clamps_and_no_scaling():
     pred = np.full((10, 10), 500.0)  # clamped to 80 before the errors
     out = metrics.evaluate_depth([gt], [pred], crop=None, scaling="none")
     assert out["abs_rel"] == pytest.approx(30.0 / 50.0)
-    assert out["scale_ratio_median"] == 1.0 and out["scale_ratio_std"] == 0.0
+    # the ratio is measured (not applied) without scaling: median(gt) / median(pred) = 0.1
+    assert out["scale_ratio_median"] == pytest.approx(0.1) and out["scale_ratio_std"] == 0.0
+    assert out["scale_ratio_mean"] == pytest.approx(0.1)
     out = metrics.evaluate_depth([gt], [pred], crop=None)
     assert out["abs_rel"] == pytest.approx(0.0, abs=1e-12)
     assert out["scale_ratio_median"] == pytest.approx(0.1)

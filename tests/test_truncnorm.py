@@ -331,3 +331,24 @@ def test_depth_mode_grads_finite():
                                                              [1e-6, 1e-3, 0.3, 3.0]))
     g = grads(lambda m, t: tn.depth_mode(m, t, 0.1, 100.0), mu, sigma)
     assert all(np.all(np.isfinite(v)) for v in g)
+
+
+def test_ndtri_exp_fallback_for_older_jax():
+    """The ndtri_exp used on jax < 0.12 (which lacks it) against mpmath, value and slope."""
+    import mpmath
+
+    from jaxdepth.truncnorm import _ndtri_exp_fallback
+
+    ys = np.array([-0.5, -0.7, -2.0, -10.0, -59.0, -61.0, -200.0, -1e3, -1e4], np.float32)
+    got = np.asarray(_ndtri_exp_fallback(jnp.asarray(ys)))
+    for y, x in zip(ys, got):
+        mpmath.mp.dps = 40
+        ref = float(mpmath.findroot(lambda t: mpmath.log(mpmath.ncdf(t)) - mpmath.mpf(float(y)),
+                                    float(x)))
+        assert abs(x - ref) <= 2e-6 * max(1.0, abs(ref)), (y, x, ref)
+    g = np.asarray(jax.vmap(jax.grad(_ndtri_exp_fallback))(jnp.asarray(ys)))
+    for y, x, slope in zip(ys, got, g):
+        # implicit derivative of log Phi(x) = y: dx/dy = Phi(x) / phi(x), in mpmath
+        ref = float(mpmath.ncdf(float(x)) / mpmath.npdf(float(x)))
+        # float32 exp of an argument of size x^2 / 2 = |y|: relative error ~ |y| * 1e-7
+        assert np.isfinite(slope) and abs(slope - ref) <= 1e-3 * ref, (y, slope, ref)

@@ -26,6 +26,7 @@ from jaxdepth.data.augment import AugmentSettings, sample_rng
 from jaxdepth.data.errors import CalibrationError, DataError, MissingFrameError, SplitFileError
 from jaxdepth.data.sample import Sample, prepare_sample
 from jaxdepth.data.splits import SplitLine, parse_split_lines, read_split_file
+from jaxdepth.data.superpixels import SuperpixelSettings, superpixels_for_image
 
 log = logging.getLogger(__name__)
 
@@ -38,8 +39,10 @@ class _SplitDataset:
     def __init__(self, data_path, split_lines=None, split_file=None, *, height=192, width=640,
                  frame_ids=(0, -1, 1), img_ext=None, is_train=False,
                  augment: Optional[AugmentSettings] = None, intrinsics="calib",
-                 load_poses=False, skip_bad_samples=False, seed=0, check_files=True):
+                 load_poses=False, skip_bad_samples=False, seed=0, check_files=True,
+                 superpixels: Optional[SuperpixelSettings] = None):
         self.data_path = os.fspath(data_path)
+        self.superpixels = superpixels
         self.height, self.width = int(height), int(width)
         self.frame_ids = tuple(int(f) for f in frame_ids)
         if not self.frame_ids or self.frame_ids[0] != 0 or len(set(self.frame_ids)) != len(
@@ -146,6 +149,9 @@ class _SplitDataset:
         line = self.lines[index]
         try:
             fields = self._read(line)
+            if self.superpixels is not None:
+                fields["superpixels"] = superpixels_for_image(
+                    self.image_path(line, 0), fields["frames"][0], self.superpixels)
         except DataError as err:
             raise type(err)(f"sample '{line}': {err}", line.source, line.line) from err
         frames, K = fields.pop("frames"), fields.pop("K")
@@ -179,8 +185,8 @@ class KITTIRawDataset(_SplitDataset):
     KITTIRawDataset(data_path, split_lines=None | split_file=None, *, height=192, width=640,
         frame_ids=(0, -1, 1), img_ext=None (auto: .jpg, else .png), is_train=False,
         augment=AugmentSettings(), intrinsics='calib' | 'normalised', load_oxts=False,
-        load_poses=False, load_depth_gt=False, load_material=False, skip_bad_samples=False,
-        seed=0, check_files=True)
+        load_poses=False, load_depth_gt=False, load_material=False, superpixels=None,
+        skip_bad_samples=False, seed=0, check_files=True)
 
     Images: `l` -> image_02, `r` -> image_03, resized with INTER_AREA. K per sample from
     `P_rect_02` / `P_rect_03` scaled from the native image size to (width, height);
@@ -190,8 +196,10 @@ class KITTIRawDataset(_SplitDataset):
     oxts (devkit Mercator poses, scale from the drive's first packet; imu -> velo -> cam0 ->
     R_rect_00 -> the camera offset of P_rect). load_depth_gt: True / 'improved' reads
     proj_depth/groundtruth/image_0x PNG / 256, 'velodyne' projects the scan into this camera;
-    either is resized with nearest neighbour. check_files: verify at construction that every
-    file a sample needs exists (one listdir per folder).
+    either is resized with nearest neighbour. superpixels: a `SuperpixelSettings`; the target
+    frame's label map is read from its cache entry (jaxdepth.data.superpixels) or computed
+    now, resized with nearest neighbour, augmented with the images. check_files: verify at
+    construction that every file a sample needs exists (one listdir per folder).
     """
 
     def __init__(self, data_path, split_lines=None, split_file=None, *, load_oxts=False,

@@ -14,6 +14,7 @@ import numpy as np
 from jaxdepth.data import augment
 from jaxdepth.data.batch import Batch
 from jaxdepth.data.calib import scale_intrinsics
+from jaxdepth.data.superpixels import relabel_consecutive
 
 
 @dataclasses.dataclass
@@ -23,9 +24,9 @@ class Sample:
     images / images_aug: (F, H, W, 3) float32 in [0, 1]; K: (3, 3) float32; pyramid: clean
     target at scales 1..3; depth_gt (H, W); poses_gt (F, 4, 4) target -> frame f; speed ();
     timestamps (F,); gps (F, 3) local (east, north, up) metres relative to the target frame;
-    material (H, W) int32. `index` is the dataset index the sample was read from (a skipped bad
-    sample is replaced by a later one), `name` its split line, `flipped` / `zoom` the
-    augmentation applied.
+    material (H, W) int32; superpixels (H, W) int32 consecutive ids. `index` is the dataset
+    index the sample was read from (a skipped bad sample is replaced by a later one), `name`
+    its split line, `flipped` / `zoom` the augmentation applied.
     """
 
     images: np.ndarray
@@ -50,13 +51,16 @@ def prepare_sample(frames: Sequence[np.ndarray], K_native: np.ndarray, width: in
                    rng: Optional[np.random.Generator] = None,
                    settings: Optional[augment.AugmentSettings] = None,
                    depth: Optional[np.ndarray] = None, material: Optional[np.ndarray] = None,
-                   poses: Optional[np.ndarray] = None, **extra) -> Sample:
+                   poses: Optional[np.ndarray] = None,
+                   superpixels: Optional[np.ndarray] = None, **extra) -> Sample:
     """Decoded frames -> Sample.
 
     frames: F arrays (H0, W0, 3) uint8 RGB at native size (the target first); K_native: (3, 3)
-    for that size; depth / material: (H0', W0') maps of the target (any size, resized with
-    nearest neighbour); poses: (F, 4, 4) target -> frame f. `settings=None` (or `rng=None`)
-    disables augmentation. `extra` fields (speed, timestamps, gps) pass through unchanged.
+    for that size; depth / material / superpixels: (H0', W0') maps of the target (any size,
+    resized with nearest neighbour, flipped and zoomed with the images; superpixel ids are
+    relabelled to 0..K-1 afterwards); poses: (F, 4, 4) target -> frame f. `settings=None`
+    (or `rng=None`) disables augmentation. `extra` fields (speed, timestamps, gps) pass
+    through unchanged.
     """
     h0, w0 = frames[0].shape[:2]
     for f in frames:
@@ -64,7 +68,7 @@ def prepare_sample(frames: Sequence[np.ndarray], K_native: np.ndarray, width: in
             raise ValueError(f"frames of one sample differ in size: {f.shape} vs {(h0, w0)}")
     imgs = np.stack([augment.resize_image(f, width, height) for f in frames])
     K = scale_intrinsics(K_native, (w0, h0), (width, height))
-    labels = [augment.resize_nearest(m, width, height) for m in (depth, material)
+    labels = [augment.resize_nearest(m, width, height) for m in (depth, material, superpixels)
               if m is not None]
 
     flipped, zoomed, params = False, None, None
@@ -88,10 +92,12 @@ def prepare_sample(frames: Sequence[np.ndarray], K_native: np.ndarray, width: in
     it = iter(labels)
     depth_out = next(it).astype(np.float32) if depth is not None else None
     material_out = next(it).astype(np.int32) if material is not None else None
+    sp_out = relabel_consecutive(next(it)) if superpixels is not None else None
     return Sample(
         images=images, images_aug=images_aug, K=K.astype(np.float32),
         pyramid=augment.build_pyramid(images[0]), depth_gt=depth_out,
         poses_gt=None if poses is None else poses.astype(np.float32), material=material_out,
+        superpixels=sp_out,
         flipped=bool(flipped), zoom=zoomed, color_params=params if do_color else None, **extra)
 
 

@@ -22,7 +22,7 @@ from jaxdepth.data.loader import BatchLoader
 from jaxdepth.data.splits import read_split_file
 from jaxdepth.training import checkpoint as ckpt_lib
 from jaxdepth.training import methods
-from jaxdepth.training.config import Config
+from jaxdepth.training.config import Config, replace
 
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
@@ -120,21 +120,50 @@ def format_table(rows: Dict[str, Dict], title: str = "") -> str:
 
 def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt="velodyne",
                         gt_file="", scaling="median", baselines=False, train_split_file="",
-                        batch_size=4, img_ext="", progress=True) -> Dict:
-    """Evaluates a checkpoint on a split; returns {'rows': {name: metrics}, 'table': str}."""
+                        batch_size=4, img_ext="", progress=True, uncertainty=False,
+                        plot_dir="", plot_prefix="sparsification", num_test_samples=0,
+                        materials=False) -> Dict:
+    """Evaluates a checkpoint on a split; returns {'rows': {name: metrics}, 'table': str}.
+
+    uncertainty: also AUSE / AURG (abs_rel, rmse, a1) of the method's 'uncertainty' map in
+    each model row and the table, the averaged curves under 'sparsification', and with
+    plot_dir one PNG per metric, <plot_dir>/<plot_prefix>_<metric>.png ('plots');
+    materials (synthetic data, with uncertainty): the median-normalised uncertainty on the
+    textureless vs textured materials ('materials', `uncertainty_by_material`);
+    num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN).
+    """
+    if materials and not uncertainty:
+        raise ValueError("--materials compares uncertainties: give --uncertainty too")
     cfg, method, variables = load_checkpoint(checkpoint)
+    if num_test_samples:
+        cfg = replace(cfg, vdn=dict(num_test_samples=num_test_samples))
+        method = methods.get(cfg)
     gts = ground_truth(data_path, split_file, gt, gt_file)
-    disps = predict_split(method, variables, cfg, data_path, split_file, batch_size, img_ext,
-                          progress)
+    if uncertainty:
+        from jaxdepth.training import evaluate_uncertainty as evu
+
+        maps = evu.predict_maps(method, variables, cfg, data_path, split_file,
+                                ("disp", "uncertainty"), batch_size, img_ext, progress,
+                                load_material=materials,
+                                load_depth_gt="improved" if materials else False)
+        disps = maps["disp"]
+        uncs = [evu.resize_map(u, g.shape) for u, g in zip(maps["uncertainty"], gts)]
+    else:
+        disps = predict_split(method, variables, cfg, data_path, split_file, batch_size,
+                              img_ext, progress)
     if len(disps) != len(gts):
         raise ValueError(f"{len(disps)} predictions but {len(gts)} ground-truth maps "
                          f"({gt_file or split_file})")
     crop = "garg" if gt == "velodyne" else None
     preds = [resize_disparity_to_depth(d, g.shape) for d, g in zip(disps, gts)]
     scalings = ("median", "none") if scaling == "both" else (scaling,)
-    rows = {}
+    rows, spars = {}, {}
     for s in scalings:
         rows[f"model ({s} scaling)"] = evaluate_predictions(gts, preds, crop, s)
+        if uncertainty:
+            spars[f"{cfg.loss.method} ({s} scaling)"] = sp = evu.sparsification_metrics(
+                gts, preds, uncs, crop, s)
+            rows[f"model ({s} scaling)"].update(evu.uncertainty_columns(sp))
     if baselines:
         rows["constant depth (median)"] = evaluate_predictions(
             gts, [np.full(g.shape, 10.0, np.float32) for g in gts], crop, "median")
@@ -150,9 +179,18 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
     title = (f"{os.path.basename(split_file)}: {len(gts)} images, {gt} ground truth"
              f"{', Garg crop' if crop else ''}, depth cap 80 m")
     table = format_table(rows, title)
+    plots = []
+    if uncertainty:
+        table += "\n" + evu.format_uncertainty_table(rows)
+        if plot_dir:
+            plots = evu.write_sparsification_plots(spars, plot_dir, plot_prefix)
+    by_material = evu.uncertainty_by_material(maps) if uncertainty and materials else {}
+    if by_material:
+        table += "\n" + evu.format_material_table(by_material)
     extra = {k: float(v) for k, v in rows[next(iter(rows))].items()
              if k.startswith("scale_ratio")}
-    return {"rows": rows, "table": table, "scale_ratio": extra, "num_images": len(gts)}
+    return {"rows": rows, "table": table, "scale_ratio": extra, "num_images": len(gts),
+            "sparsification": spars, "plots": plots, "materials": by_material}
 
 
 def evaluate_after_training(cfg: Config) -> Dict:

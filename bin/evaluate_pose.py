@@ -1,0 +1,49 @@
+"""Evaluate a checkpoint's pose network: ATE on 5-frame snippets (methods.md §1.14), with the
+least-squares scale and without it (metric models trained with velocity / GPS).
+
+  python bin/evaluate_pose.py --checkpoint runs/kitti_odom --data_path kitti_odom \
+      --sequences 9,10
+  python bin/evaluate_pose.py --checkpoint runs/synthetic_velocity \
+      --data_path data/synthetic_driving \
+      --split_file data/synthetic_driving/splits/test_files.txt
+"""
+import sys
+
+from absl import app, flags
+
+flags.DEFINE_string("checkpoint", None, "run directory or checkpoint folder", required=True)
+flags.DEFINE_string("data_path", None, "KITTI odometry root (sequences/, poses/), or the KITTI "
+                    "raw / synthetic root with --split_file", required=True)
+flags.DEFINE_list("sequences", ["9", "10"], "odometry sequences (shipped splits/odom/"
+                  "test_files_NN.txt)")
+flags.DEFINE_string("split_file", "", "KITTI raw layout split instead of odometry sequences; "
+                    "ground truth from the oxts poses")
+flags.DEFINE_string("img_ext", "", "image extension (default: detected)")
+flags.DEFINE_integer("batch_size", 8, "prediction batch size")
+flags.DEFINE_string("output", "", "write the results as JSON here")
+FLAGS = flags.FLAGS
+
+
+def main(argv):
+    del argv
+    from jaxdepth.training.flags import quiet_library_logs
+
+    quiet_library_logs()
+    from jaxdepth.data.errors import DataError
+    from jaxdepth.training.evaluate_pose import evaluate_pose_checkpoint
+
+    try:
+        sequences = [int(s) for s in FLAGS.sequences]
+    except ValueError:
+        sys.exit(f"evaluate_pose.py: --sequences={','.join(FLAGS.sequences)}: expected integers")
+    try:
+        res = evaluate_pose_checkpoint(
+            FLAGS.checkpoint, FLAGS.data_path, sequences=sequences, split_file=FLAGS.split_file,
+            batch_size=FLAGS.batch_size, img_ext=FLAGS.img_ext, output=FLAGS.output)
+    except (FileNotFoundError, ValueError, DataError) as e:
+        sys.exit(f"evaluate_pose.py: {e}")
+    print(res["table"])
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,187 @@
+"""Uncertainty evaluation of a checkpoint: sparsification curves, AUSE / AURG (methods.md
+§4.1, `jaxdepth.sparsification`) and, on synthetic data, uncertainty by surface material.
+
+Per image, on exactly the pixels and the median-scaled, clamped prediction of the depth
+evaluation (`metrics.evaluate_depth`): the method's uncertainty map (bilinearly resized to the
+ground-truth size, like the disparity) ranks the pixels; curves, AUSE and AURG are computed
+per image and averaged. Rescaling a prediction by a per-image factor rescales a depth
+variance by a constant, so the ranking (and every number here) is unchanged by the scaling.
+"""
+from __future__ import annotations
+
+import os
+from typing import Dict, Sequence
+
+import cv2
+import numpy as np
+
+from jaxdepth import metrics
+from jaxdepth.data.kitti import KITTIRawDataset
+from jaxdepth.data.loader import BatchLoader
+from jaxdepth.sparsification import (METRICS, plot_sparsification, sparsification,
+                                     sparsification_average)
+
+# Material ids of the synthetic generator (jaxdepth.data.synthetic.MATERIALS): the
+# deliberately textureless surfaces and a textured surface at similar distances.
+TEXTURELESS = {"facade_blank": 6, "wall_blank": 7}
+TEXTURED = {"facade_textured": 5}
+
+
+def predict_maps(method, variables, cfg, data_path: str, split_file: str,
+                 required: Sequence[str] = ("disp", "uncertainty"), batch_size: int = 4,
+                 img_ext: str = "", progress: bool = True, load_material=False,
+                 load_depth_gt=False) -> Dict[str, list]:
+    """Maps (H, W) at the training resolution for every line of a split: everything
+    `method.predict` returns ('disp', 'depth', 'uncertainty', VDN's 'scale' ...; the names in
+    `required` must be among them), plus 'material' / 'depth_gt' when asked (the ground truth
+    as the loader gives it, nearest-neighbour resized to the training size)."""
+    from tqdm.auto import tqdm
+
+    ds = KITTIRawDataset(data_path, split_file=split_file, height=cfg.data.height,
+                         width=cfg.data.width, frame_ids=(0,), img_ext=img_ext or None,
+                         is_train=False, load_material=load_material,
+                         load_depth_gt=load_depth_gt)
+    loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
+    out: Dict[str, list] = {}
+    for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="predict",
+                      unit="batch"):
+        pred = method.predict(variables, batch.images[:, 0])
+        missing = [k for k in required if k not in pred]
+        if missing:
+            raise ValueError(f"--method={cfg.loss.method} predicts no {', '.join(missing)} "
+                             f"(it gives {', '.join(sorted(pred))})")
+        for k, v in pred.items():
+            out.setdefault(k, []).extend(v[..., 0])
+        if load_material:
+            out.setdefault("material", []).extend(batch.material)
+        if load_depth_gt:
+            out.setdefault("depth_gt", []).extend(batch.depth_gt)
+    return out
+
+
+def resize_map(x: np.ndarray, shape) -> np.ndarray:
+    """(h, w) -> shape (H, W), bilinear (the uncertainty follows the disparity's resize)."""
+    h, w = shape
+    return cv2.resize(np.asarray(x, np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def sparsification_metrics(gts, pred_depths, uncertainties, crop, scaling="median",
+                           min_depth=1e-3, max_depth=80.0) -> Dict[str, dict]:
+    """Per-image sparsification for abs_rel, rmse and a1 (as 1 - a1), averaged over images.
+
+    gts, pred_depths, uncertainties: sequences of (H_i, W_i) maps at the GT size (0 = no GT).
+    Pixels, scaling and clamping exactly as `metrics.evaluate_depth`. Returns
+    {metric: dict(curve (51,), oracle (51,), ause, aurg)}.
+    """
+    per_metric = {m: [] for m in METRICS}
+    for i, (gt, pred, unc) in enumerate(zip(gts, pred_depths, uncertainties)):
+        gt, pred, unc = (np.asarray(a, np.float64) for a in (gt, pred, unc))
+        if not (gt.shape == pred.shape == unc.shape):
+            raise ValueError(f"sparsification_metrics: image {i}: gt {gt.shape}, pred "
+                             f"{pred.shape}, uncertainty {unc.shape} must match")
+        mask = metrics.valid_depth_mask(gt, min_depth, max_depth, crop)
+        if not mask.any():
+            raise ValueError(f"sparsification_metrics: image {i} has no valid ground truth")
+        gt_v, pred_v, unc_v = gt[mask], pred[mask], unc[mask]
+        ratio = metrics.median_scale(gt_v, pred_v) if scaling == "median" else 1.0
+        pred_v = np.clip(pred_v * ratio, min_depth, max_depth)
+        for m in METRICS:
+            per_metric[m].append(sparsification(gt_v, pred_v, unc_v, m))
+    return {m: sparsification_average(r) for m, r in per_metric.items()}
+
+
+def uncertainty_columns(spars: Dict[str, dict]) -> Dict[str, float]:
+    """{'ause_abs_rel': ..., 'aurg_abs_rel': ..., ...} for a results row."""
+    out = {}
+    for m in METRICS:
+        out[f"ause_{m}"] = float(spars[m]["ause"])
+        out[f"aurg_{m}"] = float(spars[m]["aurg"])
+    return out
+
+
+def format_uncertainty_table(rows: Dict[str, Dict]) -> str:
+    """The AUSE / AURG block of the results table (rows without them are left out)."""
+    cols = [f"{k}_{m}" for m in METRICS for k in ("ause", "aurg")]
+    head = f"{'':28s}" + "".join(f"{c:>13s}" for c in cols)
+    lines = ["uncertainty (AUSE lower is better, AURG higher; a1 as 1 - a1)", head]
+    for name, res in rows.items():
+        if cols[0] in res:
+            lines.append(f"{name:28s}" + "".join(f"{res[c]:13.4f}" for c in cols))
+    return "\n".join(lines)
+
+
+def write_sparsification_plots(curves: Dict[str, Dict[str, dict]], out_dir: str,
+                               prefix: str = "sparsification") -> list:
+    """curves: method name -> `sparsification_metrics` result. One PNG per metric in out_dir,
+    `<prefix>_<metric>.png`, every method's curve with its oracle. Returns the paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for m in METRICS:
+        label = "1 - a1" if m == "a1" else m
+        data = {name: (c[m]["curve"], c[m]["oracle"]) for name, c in curves.items()}
+        path = os.path.join(out_dir, f"{prefix}_{m}.png")
+        paths.append(plot_sparsification(data, path, title=f"sparsification: {label}"))
+    return paths
+
+
+def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0,
+                            groups=None) -> Dict[str, dict]:
+    """Median-normalised uncertainty per material group, at the training resolution.
+
+    maps: `predict_maps(..., load_material=True, load_depth_gt=True)` output with
+    'uncertainty' (and optionally 'scale'). Per image, each map is divided by its median over
+    the pixels with ground truth (0 < depth < max_depth; depth variances of different images
+    differ by their squared scale), then pooled per group. Returns
+    {group: dict(pixels, uncertainty (mean normalised), scale (if present), mean_depth)} and
+    'paired': the fraction of images containing both groups in which the textureless mean
+    exceeds the textured one.
+    """
+    groups = groups or {"textureless (6, 7)": tuple(TEXTURELESS.values()),
+                        "textured (5)": tuple(TEXTURED.values())}
+    keys = [k for k in ("uncertainty", "scale") if k in maps]
+    sums = {g: {k: 0.0 for k in keys + ["depth"]} for g in groups}
+    counts = {g: 0 for g in groups}
+    wins, both = 0, 0
+    for i, (mat, gt) in enumerate(zip(maps["material"], maps["depth_gt"])):
+        valid = (gt > 0) & (gt < max_depth)
+        if not valid.any():
+            continue
+        normed = {k: np.asarray(maps[k][i], np.float64) /
+                  max(float(np.median(np.asarray(maps[k][i])[valid])), 1e-30) for k in keys}
+        image_means = {}
+        for g, ids in groups.items():
+            sel = valid & np.isin(mat, ids)
+            n = int(sel.sum())
+            if not n:
+                continue
+            counts[g] += n
+            for k in keys:
+                sums[g][k] += float(normed[k][sel].sum())
+            sums[g]["depth"] += float(gt[sel].sum())
+            image_means[g] = float(normed["uncertainty"][sel].mean())
+        if len(image_means) == 2:
+            both += 1
+            a, b = (image_means[g] for g in groups)
+            wins += int(a > b)
+    out = {}
+    for g in groups:
+        n = max(counts[g], 1)
+        out[g] = {"pixels": counts[g], "mean_depth": sums[g]["depth"] / n,
+                  **{k: sums[g][k] / n for k in keys}}
+    out["paired"] = {"images": both, "fraction_textureless_higher": wins / max(both, 1)}
+    return out
+
+
+def format_material_table(by_material: Dict[str, dict]) -> str:
+    """Text block of `uncertainty_by_material`."""
+    lines = ["uncertainty by material (per-image median-normalised; 1 = the image's median)"]
+    for g, r in by_material.items():
+        if g == "paired":
+            continue
+        extra = f"  scale {r['scale']:.3f}" if "scale" in r else ""
+        lines.append(f"  {g:20s} pixels {r['pixels']:8d}  mean depth {r['mean_depth']:6.2f} m"
+                     f"  uncertainty {r.get('uncertainty', float('nan')):.3f}{extra}")
+    p = by_material["paired"]
+    lines.append(f"  images with both groups: {p['images']}, textureless higher in "
+                 f"{100 * p['fraction_textureless_higher']:.1f} %")
+    return "\n".join(lines)

@@ -1,0 +1,241 @@
+"""The uncertainty baselines against hand formulas (numpy / scipy densities), their networks'
+parameter trees (shapes only, no compile), teacher loading for self-teaching, config checks,
+and the material statistics of the uncertainty evaluation."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.special
+import scipy.stats
+
+from jaxdepth import geometry, photometric
+from jaxdepth.data.batch import Batch
+from jaxdepth.models.vdn_net import flat_colour_init
+from jaxdepth.objectives import discrete, monodepth2 as md2
+from jaxdepth.objectives import photometric_uncertainty as pu, self_teaching as st
+from jaxdepth.objectives.vdn import VDNOutputs
+from jaxdepth.training import config as cfg_lib, methods
+from jaxdepth.training.config import Config, ConfigError, replace
+
+B, F, H, W = 1, 3, 16, 32
+FRAMES = (0, -1, 1)
+
+
+# ----------------------------------------------------------------------- discrete volume
+
+def test_discrete_moments_match_numpy():
+    rng = np.random.default_rng(0)
+    n = 128
+    logits = rng.normal(0, 3, (2, 3, 4, n)).astype(np.float32)
+    got = np.asarray(discrete.disparity_moments(jnp.asarray(logits), discrete.bin_centres(n)))
+    c = np.arange(n) / (n - 1.0)
+    p = scipy.special.softmax(logits.astype(np.float64), axis=-1)
+    mean = (p * c).sum(-1)
+    var = (p * c**2).sum(-1) - mean**2                 # float64: no cancellation issue here
+    np.testing.assert_allclose(got[..., 0], mean, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(got[..., 1], var, rtol=1e-4, atol=1e-8)
+
+
+def test_discrete_moments_extremes():
+    n = 16
+    c = np.arange(n) / (n - 1.0)
+    peaked = np.full((n, n), -200.0, np.float32) + 400.0 * np.eye(n, dtype=np.float32)
+    got = np.asarray(discrete.disparity_moments(jnp.asarray(peaked), discrete.bin_centres(n)))
+    np.testing.assert_allclose(got[:, 0], c, atol=1e-6)
+    assert np.all(got[:, 1] >= 0) and got[:, 1].max() < 1e-10
+    flat = np.asarray(discrete.disparity_moments(jnp.zeros((1, n)), discrete.bin_centres(n)))
+    np.testing.assert_allclose(flat[0], [0.5, np.var(c)], rtol=1e-5)
+    with pytest.raises(ValueError, match="expected 16"):
+        discrete.moments_head(16)(jnp.zeros((1, 2, 2, 8)))
+
+
+# ----------------------------------------------------------------- the likelihood terms
+
+def test_laplacian_nll_is_the_laplace_negative_log_density():
+    rng = np.random.default_rng(1)
+    pred, target = rng.random(50), rng.random(50)
+    log_b = rng.uniform(-6, 2, 50)
+    got = np.asarray(st.laplacian_nll(jnp.asarray(pred), jnp.asarray(target),
+                                      jnp.asarray(log_b)))
+    want = -scipy.stats.laplace.logpdf(target, loc=pred, scale=np.exp(log_b)) - np.log(2.0)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    # minimised at b = |residual|
+    r = np.abs(pred - target)
+    g = jax.vmap(jax.grad(st.laplacian_nll, argnums=2))(
+        jnp.asarray(pred), jnp.asarray(target), jnp.log(jnp.asarray(r)))
+    np.testing.assert_allclose(np.asarray(g), 0.0, atol=1e-5)
+
+
+def test_scaled_error_nll_is_eq3_negative_log_density():
+    """Eq. 3, p(e) = exp(-e / s) / s, is the exponential density of the error with scale s."""
+    rng = np.random.default_rng(2)
+    e, log_s = rng.random(40) * 0.5, rng.uniform(-8, 2, 40)
+    got = np.asarray(pu.scaled_error_nll(jnp.asarray(e), jnp.asarray(log_s)))
+    want = -scipy.stats.expon.logpdf(e, scale=np.exp(log_s))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    # negative errors (identity error + tie-breaking noise) are treated as 0
+    np.testing.assert_allclose(np.asarray(pu.scaled_error_nll(jnp.asarray(-1e-5), -3.0)), -3.0)
+    np.testing.assert_allclose(np.asarray(pu.clip_log_scale(jnp.asarray([-50.0, 0.0, 50.0]))),
+                               [np.log(1e-5), 0.0, np.log(10.0)], rtol=1e-6)
+
+
+def _batch_and_motion(seed=0):
+    rng = np.random.default_rng(seed)
+    images = rng.random((B, F, H, W, 3)).astype(np.float32)
+    K = np.array([[[0.58 * W, 0, W / 2 - 0.5], [0, 1.92 * H, H / 2 - 0.5], [0, 0, 1]]],
+                 np.float32)
+    pyramid = tuple(rng.random((B, H >> s, W >> s, 3)).astype(np.float32) for s in (1, 2, 3))
+    aa = jnp.asarray(rng.normal(0, 0.02, (B, F - 1, 3)), jnp.float32)
+    tr = jnp.asarray(rng.normal(0, 0.3, (B, F - 1, 3)), jnp.float32)
+    return Batch(images=images, images_aug=images, K=K, pyramid=pyramid), aa, tr, rng
+
+
+def test_photometric_uncertainty_loss_matches_hand_formula():
+    batch, aa, tr, rng = _batch_and_motion()
+    disp = jnp.asarray(rng.uniform(0.02, 0.3, (B, H, W, 1)), jnp.float32)
+    log_s = jnp.asarray(rng.uniform(-4, 0, (B, H, W, 1)), jnp.float32)
+    out = VDNOutputs((disp,), (log_s,), aa, tr)
+    loss, aux = jax.jit(lambda o: pu.photometric_uncertainty_loss(
+        o, batch, jax.random.key(0), frame_ids=FRAMES, scales=(0,), identity_noise=0.0,
+        disparity_smoothness=1e-3))(out)
+    # reference: Monodepth2's per-pixel error (min over identity and warped sources), then
+    # e / sigma + log sigma by hand in float64
+    _, depth = geometry.disp_to_depth(disp, 0.1, 100.0)
+    T = md2.source_poses(aa, tr, FRAMES)
+    reproj = md2.reprojection_errors(batch.images, depth, batch.K, T, 0.85)
+    ident = md2.identity_errors(batch.images, 0.85)
+    e = np.asarray(jnp.min(jnp.concatenate([ident, reproj], -1), -1, keepdims=True), np.float64)
+    s = np.asarray(log_s, np.float64)
+    smooth = float(photometric.smoothness(photometric.normalize_disparity(disp),
+                                          batch.images[:, 0]))
+    np.testing.assert_allclose(float(loss), np.mean(e / np.exp(s) + s) + 1e-3 * smooth,
+                               rtol=1e-5)
+    np.testing.assert_allclose(float(aux["photometric"]), e.mean(), rtol=1e-5)
+
+
+def test_self_teaching_loss_matches_hand_formula_over_scales():
+    rng = np.random.default_rng(3)
+    batch, _, _, _ = _batch_and_motion()
+    disps = tuple(jnp.asarray(rng.random((B, H >> s, W >> s, 1)), jnp.float32) for s in (0, 1))
+    logs = tuple(jnp.asarray(rng.uniform(-3, 0, (B, H >> s, W >> s, 1)), jnp.float32)
+                 for s in (0, 1))
+    teacher = jnp.asarray(rng.random((B, H, W, 1)), jnp.float32)
+    loss, _ = st.self_teaching_loss(st.SelfTeachingOutputs(disps, logs, teacher), batch, None)
+    terms = []
+    for d, ls in zip(disps, logs):
+        d = np.asarray(jax.image.resize(d, (B, H, W, 1), "bilinear"), np.float64)
+        b = np.exp(np.asarray(jax.image.resize(ls, (B, H, W, 1), "bilinear"), np.float64))
+        terms.append(np.mean(np.abs(d - np.asarray(teacher)) / b + np.log(b)))
+    np.testing.assert_allclose(float(loss), np.mean(terms), rtol=1e-5)
+
+
+# ------------------------------------------------------------- networks (shapes only)
+
+def _tiny_cfg(method, **vdn):
+    return replace(Config(), data=dict(height=64, width=96), loss=dict(method=method),
+                   vdn=dict(num_pseudo_inputs=3, num_bins=16, teacher_checkpoint="unused",
+                            **vdn))
+
+
+def _spec_batch(frames=3):
+    f32 = jnp.float32
+    return Batch(images=jax.ShapeDtypeStruct((2, frames, 64, 96, 3), f32),
+                 images_aug=jax.ShapeDtypeStruct((2, frames, 64, 96, 3), f32),
+                 K=jax.ShapeDtypeStruct((2, 3, 3), f32))
+
+
+def _param_shapes(method):
+    return jax.eval_shape(lambda b: method.model.init(jax.random.key(0), b), _spec_batch())
+
+
+@pytest.mark.parametrize("name", ["vdn", "photometric_uncertainty", "discrete",
+                                  "self_teaching"])
+def test_method_networks(name):
+    method = methods.get(_tiny_cfg(name))
+    params = _param_shapes(method)["params"]
+    dec = params["depth"]["decoder"]
+    if name == "discrete":
+        assert dec["head_0"]["kernel"].shape[-1] == 16 and "pose" in params
+    else:
+        assert "scale_decoder" in params["depth"]
+        assert (params["depth"]["scale_decoder"]["head_0"]["kernel"].shape ==
+                dec["head_0"]["kernel"].shape)
+    assert ("pseudo_inputs" in params) == (name == "vdn")
+    if name == "vdn":
+        assert params["pseudo_inputs"]["images"].shape == (3, 64, 96, 3)
+    assert ("teacher" in params) == (name == "self_teaching")
+    assert ("pose" in params) == (name != "self_teaching")
+
+
+def test_fixed_prior_network_has_no_pseudo_inputs():
+    params = _param_shapes(methods.get(_tiny_cfg("vdn", prior="fixed")))["params"]
+    assert "pseudo_inputs" not in params
+
+
+def test_pseudo_images_start_as_flat_random_colours():
+    x = np.asarray(flat_colour_init(jax.random.key(0), (5, 8, 12, 3)))
+    assert np.all((x >= 0) & (x <= 1))
+    np.testing.assert_array_equal(x, np.broadcast_to(x[:, :1, :1], x.shape))
+    assert len({tuple(c) for c in x[:, 0, 0]}) == 5
+
+
+def test_self_teaching_loads_the_teacher_from_a_monodepth2_checkpoint(tmp_path):
+    from jaxdepth.training.checkpoint import Checkpointer
+
+    rng = np.random.default_rng(0)
+    teacher_cfg = replace(Config(), data=dict(height=64, width=96))
+    teacher = methods.get(teacher_cfg)
+    tvars = jax.tree.map(lambda s: rng.random(s.shape).astype(s.dtype), _param_shapes(teacher))
+    ck = Checkpointer(str(tmp_path / "teacher"), keep=1, async_save=False)
+    ck.save(1, {"params": tvars["params"], "batch_stats": tvars["batch_stats"]},
+            {"step": 1, "config": __import__("json").loads(teacher_cfg.to_json())})
+    ck.close()
+    cfg = _tiny_cfg("self_teaching")
+    cfg = replace(cfg, vdn=dict(teacher_checkpoint=str(tmp_path / "teacher")))
+    student = methods.get(cfg)
+    spec = _param_shapes(student)
+    state = {k: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), spec[k])
+             for k in ("params", "batch_stats")}
+    loaded = student.load_pretrained(state, cfg)
+    want = tvars["params"]["depth"]["decoder"]["head_0"]["kernel"]
+    got = loaded["params"]["teacher"]["decoder"]["head_0"]["kernel"]
+    np.testing.assert_array_equal(np.asarray(got), want)
+    got_bn = loaded["batch_stats"]["teacher"]["encoder"]["bn1"]["mean"]
+    np.testing.assert_array_equal(np.asarray(got_bn),
+                                  tvars["batch_stats"]["depth"]["encoder"]["bn1"]["mean"])
+    # the student is left alone
+    assert float(jnp.abs(loaded["params"]["depth"]["decoder"]["head_0"]["kernel"]).max()) == 0
+    with pytest.raises(ConfigError, match="teacher_checkpoint"):
+        student.load_pretrained(state, replace(cfg, vdn=dict(teacher_checkpoint="/nope")))
+
+
+@pytest.mark.parametrize("changes, flag", [
+    (dict(vdn=dict(prior="gaussian")), "--prior"),
+    (dict(vdn=dict(num_test_samples=1)), "--num_test_samples"),
+    (dict(vdn=dict(num_samples=0)), "--num_samples"),
+    (dict(vdn=dict(kl_weight=-1.0)), "--kl_weight"),
+    (dict(loss=dict(method="self_teaching")), "--teacher_checkpoint"),
+])
+def test_config_errors_name_the_flag(changes, flag):
+    with pytest.raises(ConfigError, match=flag):
+        cfg_lib.validate(replace(Config(), **changes))
+
+
+# ------------------------------------------------------------------ material statistics
+
+def test_uncertainty_by_material_normalises_per_image_and_pools():
+    from jaxdepth.training.evaluate_uncertainty import uncertainty_by_material
+
+    mat = np.array([[5, 5, 6, 7], [0, 5, 6, 7]])
+    gt = np.array([[4.0, 4.0, 5.0, 6.0], [0.0, 4.0, 5.0, 6.0]])
+    u1 = np.array([[1.0, 1.0, 3.0, 3.0], [9.0, 1.0, 3.0, 3.0]])     # median over GT pixels 3
+    out = uncertainty_by_material({"material": [mat, mat], "depth_gt": [gt, gt],
+                                   "uncertainty": [u1, 10 * u1]})
+    tl, tx = out["textureless (6, 7)"], out["textured (5)"]
+    assert tl["pixels"] == 8 and tx["pixels"] == 6
+    np.testing.assert_allclose(tl["uncertainty"], 1.0)
+    np.testing.assert_allclose(tx["uncertainty"], 1.0 / 3.0)
+    np.testing.assert_allclose(tl["mean_depth"], 5.5)
+    assert out["paired"] == {"images": 2, "fraction_textureless_higher": 1.0}

@@ -1,0 +1,317 @@
+"""VDN: the ELBO objective against independent references (a Python loop over the samples
+through Monodepth2's own loss, scipy's truncated-normal densities in float64), the sample axis
+vectorised (S only changes shapes), and one tiny end-to-end run: training steps, the
+test-time depth mode and depth variance against scipy, `bin/evaluate.py --uncertainty`."""
+from __future__ import annotations
+
+import functools
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.special
+import scipy.stats
+
+from jaxdepth import photometric
+from jaxdepth.data.batch import Batch
+from jaxdepth.objectives import monodepth2 as md2, vdn
+
+from training_fixtures import REPO, make_dataset, subprocess_env, tiny_config
+
+B, F, H, W = 1, 3, 16, 32
+S, NUM_PSEUDO = 3, 2
+SCALES = (0, 1)
+MIN_D, MAX_D = 0.1, 100.0
+LO, HI = 1.0 / MAX_D, 1.0 / MIN_D
+FRAMES = (0, -1, 1)
+
+
+def _problem(seed=0):
+    """A small batch and network outputs with posteriors of moderate width."""
+    rng = np.random.default_rng(seed)
+    images = rng.random((B, F, H, W, 3)).astype(np.float32)
+    K = np.array([[[0.58 * W, 0, W / 2 - 0.5], [0, 1.92 * H, H / 2 - 0.5], [0, 0, 1]]],
+                 np.float32)
+    pyramid = tuple(rng.random((B, H >> s, W >> s, 3)).astype(np.float32) for s in (1, 2, 3))
+    batch = Batch(images=images, images_aug=images, K=K, pyramid=pyramid)
+
+    def maps(n, lo, hi):
+        return tuple(jnp.asarray(rng.uniform(lo, hi, (n, H >> s, W >> s, 1)), jnp.float32)
+                     for s in SCALES)
+
+    outputs = vdn.VDNOutputs(
+        disps=maps(B, 0.02, 0.3), scales=maps(B, 0.05, 0.8),
+        axisangle=jnp.asarray(rng.normal(0, 0.02, (B, F - 1, 3)), jnp.float32),
+        translation=jnp.asarray(rng.normal(0, 0.3, (B, F - 1, 3)), jnp.float32),
+        pseudo_disps=maps(NUM_PSEUDO, 0.02, 0.3), pseudo_scales=maps(NUM_PSEUDO, 0.05, 0.8))
+    return batch, outputs
+
+
+def _vdn(outputs, batch, key, kl_weight, smoothness, num_samples=S, sample_batch=0):
+    return vdn.vdn_loss(outputs, batch, key, frame_ids=FRAMES, scales=SCALES,
+                        prior=vdn.VAMP_PRIOR, min_depth=MIN_D, max_depth=MAX_D,
+                        identity_noise=0.0, num_samples=num_samples, kl_weight=kl_weight,
+                        disparity_smoothness=smoothness, sample_batch=sample_batch)
+
+
+@pytest.fixture(scope="module")
+def objective_case():
+    """One compiled loss + gradient, evaluated at two (kl_weight, smoothness) settings
+    (traced arguments: no second compile)."""
+    batch, outputs = _problem()
+    key = jax.random.key(3)
+    fn = jax.jit(jax.value_and_grad(_vdn, has_aux=True))
+    res = {w: fn(outputs, batch, key, *w) for w in ((0.0, 0.0), (0.3, 0.01))}
+    loc, scale, samples = jax.jit(vdn.posterior_samples, static_argnums=range(2, 7))(
+        outputs, jax.random.split(key)[0], H, W, MIN_D, MAX_D, S)
+    return batch, outputs, res, np.asarray(loc), np.asarray(scale), np.asarray(samples)
+
+
+def _reference_photometric(batch, outputs, samples):
+    """(n_scales,) mean over samples of Monodepth2's photometric term, sample by sample in a
+    Python loop, each sample fed to `monodepth2_loss` as a one-scale sigmoid disparity."""
+    single = jax.jit(functools.partial(md2.monodepth2_loss, frame_ids=FRAMES, scales=(0,),
+                                       min_depth=MIN_D, max_depth=MAX_D,
+                                       disparity_smoothness=0.0, identity_noise=0.0))
+    out = np.zeros((samples.shape[1], samples.shape[0]))
+    for j in range(samples.shape[1]):
+        for i in range(samples.shape[0]):
+            sig = jnp.asarray((samples[i, j] - LO) / (HI - LO), jnp.float32)
+            o = md2.DepthPoseOutputs((sig,), outputs.axisangle, outputs.translation)
+            out[j, i] = float(single(o, batch, jax.random.key(0))[1]["photometric"])
+    return out.mean(axis=1)
+
+
+def _tn_logpdf(x, loc, scale):
+    return scipy.stats.truncnorm.logpdf(x, (LO - loc) / scale, (HI - loc) / scale, loc=loc,
+                                        scale=scale)
+
+
+def _reference_kl(outputs, loc, scale, samples):
+    """(n_scales,) Monte-Carlo KL to the VampPrior in float64 with scipy densities; the pseudo
+    posteriors upsampled here with jax.image.resize (Monodepth2's bilinear upsampling)."""
+    kls = []
+    for j, s in enumerate(SCALES):
+        x = samples[:, j].astype(np.float64)                       # (S, B, H, W, 1)
+        log_q = _tn_logpdf(x, loc[j].astype(np.float64), scale[j].astype(np.float64))
+        pd, ps = outputs.pseudo_disps[j], outputs.pseudo_scales[j]
+        if s:
+            pd = jax.image.resize(pd, (NUM_PSEUDO, H, W, 1), "bilinear")
+            ps = jax.image.resize(ps, (NUM_PSEUDO, H, W, 1), "bilinear")
+        p_loc = LO + (HI - LO) * np.asarray(pd, np.float64)
+        p_scale = np.asarray(ps, np.float64)
+        log_k = np.stack([_tn_logpdf(x, p_loc[k], p_scale[k]) for k in range(NUM_PSEUDO)])
+        log_p = scipy.special.logsumexp(log_k, axis=0) - np.log(NUM_PSEUDO)
+        kls.append(np.mean(log_q - log_p))
+    return np.array(kls)
+
+
+def test_kl_weight_zero_gives_the_mean_photometric_term_of_a_loop_over_samples(objective_case):
+    batch, outputs, res, loc, scale, samples = objective_case
+    assert samples.shape == (S, len(SCALES), B, H, W, 1)
+    # the stacked posterior is the upsampled location mapped to scaled disparity
+    up = np.asarray(jax.image.resize(outputs.disps[1], (B, H, W, 1), "bilinear"))
+    np.testing.assert_allclose(loc[1], LO + (HI - LO) * up, rtol=1e-6)
+    assert np.all((samples >= LO) & (samples <= HI))
+    ref = _reference_photometric(batch, outputs, samples)
+    (loss, aux), _ = res[(0.0, 0.0)]
+    np.testing.assert_allclose(float(loss), ref.mean(), rtol=2e-5)
+    np.testing.assert_allclose(float(aux["photometric"]), ref.mean(), rtol=2e-5)
+
+
+def test_full_loss_matches_photometric_kl_and_smoothness_references(objective_case):
+    batch, outputs, res, loc, scale, samples = objective_case
+    photo = _reference_photometric(batch, outputs, samples)
+    kl = _reference_kl(outputs, loc, scale, samples)
+    smooth = np.array([float(photometric.smoothness(photometric.normalize_disparity(d),
+                                                    md2.scale_image(batch, s)))
+                       for s, d in zip(SCALES, outputs.disps)])
+    (loss, aux), _ = res[(0.3, 0.01)]
+    np.testing.assert_allclose(float(aux["kl"]), kl.mean(), rtol=1e-4, atol=1e-5)
+    expected = np.mean(photo + 0.3 * kl + 0.01 * smooth / 2.0 ** np.array(SCALES))
+    np.testing.assert_allclose(float(loss), expected, rtol=2e-5)
+
+
+def test_gradients_are_finite_and_the_prior_learns_only_through_the_kl(objective_case):
+    _, _, res, _, _, _ = objective_case
+    for weights, ((loss, _), grads) in res.items():
+        assert np.isfinite(float(loss))
+        for g in jax.tree.leaves(grads):
+            assert np.all(np.isfinite(np.asarray(g))), weights
+    g0, g1 = res[(0.0, 0.0)][1], res[(0.3, 0.01)][1]
+    assert all(float(jnp.abs(g).max()) == 0.0 for g in g0.pseudo_disps + g0.pseudo_scales)
+    assert all(float(jnp.abs(g).max()) > 0.0 for g in g1.pseudo_disps + g1.pseudo_scales)
+    # the photometric term alone already trains both heads (pathwise gradient of samples)
+    assert all(float(jnp.abs(g).max()) > 0.0 for g in g0.disps + g0.scales)
+
+
+def _gathers(num_samples, sample_batch):
+    batch, outputs = _problem()
+    loss = lambda o: _vdn(o, batch, jax.random.key(0), 0.1, 1e-3, num_samples,  # noqa: E731
+                          sample_batch)[0]
+    text = jax.jit(loss).lower(outputs).as_text()
+    return text.count("stablehlo.gather"), text
+
+
+def test_the_sample_axis_is_vectorised_not_unrolled():
+    """S only changes shapes: the lowered loss has the same number of gather ops
+    (the bilinear warps) for S = 2 and S = 5, and a chunked lax.map is one loop whose trip
+    count, not program size, grows with S."""
+    n2, _ = _gathers(2, 0)
+    n5, text5 = _gathers(5, 0)
+    assert n2 == n5 > 0
+    assert f"tensor<5x{len(SCALES)}x{B}x{H}x{W}x1xf32>" in text5
+    m4, text4 = _gathers(4, 2)
+    m8, _ = _gathers(8, 2)
+    assert m4 == m8 > 0 and "stablehlo.while" in text4
+
+
+def test_fixed_prior_is_the_paper_truncated_normal():
+    x = np.linspace(1.01 * LO, 0.99 * HI, 7, dtype=np.float32)
+    got = np.asarray(vdn.FIXED_PRIOR.log_prob(jnp.asarray(x), (), LO, HI))
+    want = scipy.stats.truncnorm.logpdf(x.astype(np.float64), (LO - 0.5) / 2.0,
+                                        (HI - 0.5) / 2.0, loc=0.5, scale=2.0)
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert vdn.FIXED_PRIOR.params(None, H, W, MIN_D, MAX_D) == ()
+
+
+def test_scale_head_clip():
+    raw = jnp.asarray([-10.0, -0.5, 0.0, 1.0, 10.0])
+    np.testing.assert_allclose(np.asarray(vdn.clip_scale(raw)),
+                               np.clip(np.asarray(raw) + vdn.SCALE_OFFSET, 1e-6, 3.0))
+
+
+# ---------------------------------------------------------------- one tiny end-to-end run
+
+@pytest.fixture(scope="module")
+def vdn_run(tmp_path_factory):
+    from jaxdepth.training import loop
+
+    root = make_dataset(tmp_path_factory.mktemp("synthetic_vdn"))
+    run = tmp_path_factory.mktemp("vdn_run")
+    cfg = tiny_config(root, run, loss=dict(method="vdn"),
+                      optim=dict(max_steps=3, batch_size=2, num_epochs=50,
+                                 scheduler_step_size=40),
+                      vdn=dict(num_samples=2, num_pseudo_inputs=2, num_test_samples=2000))
+    return root, run, loop.train(cfg)
+
+
+def test_vdn_trains_with_finite_loss_and_learns_the_pseudo_inputs(vdn_run):
+    from jaxdepth.training.evaluate import load_checkpoint
+
+    _, run, summary = vdn_run
+    losses = [loss for _, loss in summary["history"]]
+    assert summary["step"] == 3 and np.all(np.isfinite(losses))
+    for k in ("kl", "photometric", "grad_norm", "mean_scale"):
+        assert np.isfinite(summary["metrics"][k]), k
+    _, _, variables = load_checkpoint(str(run))
+    pseudo = np.asarray(variables["params"]["pseudo_inputs"]["images"])
+    assert pseudo.shape == (2, 64, 96, 3)
+    # initialised flat; the KL's gradient reached them through the eval-mode BatchNorm pass
+    assert pseudo.reshape(2, -1, 3).std(axis=1).max() > 0
+
+
+def test_predicted_depth_is_the_mode_and_uncertainty_the_depth_variance(vdn_run):
+    """Against scipy: the argmax of the density of D = 1 / X on a fine grid, and
+    Var[1 / X] by numerical integration (the prediction uses 2000 samples)."""
+    from jaxdepth.training.evaluate import load_checkpoint
+
+    root, run, _ = vdn_run
+    cfg, method, variables = load_checkpoint(str(run))
+    image = np.random.default_rng(0).random((1, 64, 96, 3)).astype(np.float32)
+    pred = method.predict(variables, image)
+    assert set(pred) >= {"disp", "depth", "uncertainty", "scale", "loc"}
+    np.testing.assert_allclose(pred["disp"], 1.0 / pred["depth"], rtol=1e-6)
+    lo, hi = 1.0 / cfg.model.max_depth, 1.0 / cfg.model.min_depth
+    for (v, u) in ((5, 7), (20, 40), (60, 90)):
+        mu, sd = float(pred["loc"][0, v, u, 0]), float(pred["scale"][0, v, u, 0])
+        a, b = (lo - mu) / sd, (hi - mu) / sd
+        d = np.geomspace(cfg.model.min_depth, cfg.model.max_depth, 400001)
+        log_fd = scipy.stats.truncnorm.logpdf(1.0 / d, a, b, loc=mu, scale=sd) - 2 * np.log(d)
+        np.testing.assert_allclose(pred["depth"][0, v, u, 0], d[np.argmax(log_fd)], rtol=1e-4)
+        dist = scipy.stats.truncnorm(a, b, loc=mu, scale=sd)
+        m1 = dist.expect(lambda x: 1.0 / x)
+        var = dist.expect(lambda x: 1.0 / x**2) - m1**2
+        np.testing.assert_allclose(pred["uncertainty"][0, v, u, 0], var, rtol=0.15)
+
+
+def test_evaluate_uncertainty_writes_table_json_and_plots(vdn_run, tmp_path):
+    root, run, _ = vdn_run
+    out = tmp_path / "vdn_eval.json"
+    cmd = [sys.executable, str(REPO / "bin" / "evaluate.py"), f"--checkpoint={run}",
+           f"--data_path={root}", f"--split_file={root / 'splits' / 'test_files.txt'}",
+           "--uncertainty", "--num_test_samples=20", f"--output={out}", "--materials"]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(),
+                         timeout=600, cwd=str(REPO))
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "ause_abs_rel" in res.stdout and "uncertainty by material" in res.stdout
+    rows = json.loads(out.read_text())
+    row = rows["model (median scaling)"]
+    for m in ("abs_rel", "rmse", "a1"):
+        assert np.isfinite(row[f"ause_{m}"]) and np.isfinite(row[f"aurg_{m}"])
+        png = tmp_path / f"vdn_eval_sparsification_{m}.png"
+        assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    mats = json.loads((tmp_path / "vdn_eval_materials.json").read_text())
+    assert "paired" in mats
+
+
+# ------------------------------------------- the interior-location truncated normal path
+
+def _interior_params():
+    rng = np.random.default_rng(5)
+    loc = np.concatenate([rng.uniform(LO, HI, 60), [LO, HI, LO, HI, 1.0, 5.0]])
+    scale = np.concatenate([np.exp(rng.uniform(np.log(1e-6), np.log(3.0), 60)),
+                            [1e-6, 1e-6, 3.0, 3.0, 1e-6, 3.0]])
+    return loc.astype(np.float32), scale.astype(np.float32)
+
+
+def test_interior_sampler_equals_truncnorm_and_is_finite_at_the_extremes():
+    from jaxdepth import truncnorm
+    from jaxdepth.objectives import vdn_posterior as vp
+
+    loc, scale = _interior_params()
+    key = jax.random.key(7)
+    a = np.asarray(vp.sample(key, loc, scale, LO, HI, 20))
+    b = np.asarray(truncnorm.sample(key, loc, scale, LO, HI, 20))
+    # same u: equal up to float32 rounding of x (absolute, ~ulp(10)) or 2e-5 sigma
+    assert np.all(np.abs(a - b) <= np.maximum(2e-6, 2e-5 * scale))
+    tiny = float(np.finfo(np.float32).tiny)
+    # u = 0 (which jax.random.uniform can return) is treated as the smallest normal float
+    np.testing.assert_array_equal(np.asarray(vp.quantile(0.0, loc, scale, LO, HI)),
+                                  np.asarray(vp.quantile(tiny, loc, scale, LO, HI)))
+    # below p = 1e-30 the inverse CDF is floored (a probability-1e-30 event), so compare
+    # with truncnorm from 1e-20 on and only ask for finite values and gradients below
+    for u in (0.0, tiny, 1e-20, 1.0 - 2.0**-24, 0.5):
+        x = np.asarray(vp.quantile(u, loc, scale, LO, HI))
+        assert np.all(np.isfinite(x) & (x >= np.float32(LO)) & (x <= np.float32(HI)))
+        if u >= 1e-20:
+            ref = np.asarray(truncnorm.ppf(u, loc, scale, LO, HI))
+            assert np.all(np.abs(x - ref) <= np.maximum(2e-6, 2e-5 * scale)), u
+        grads = jax.grad(lambda m, s: jnp.sum(vp.quantile(u, m, s, LO, HI)), argnums=(0, 1))(
+            jnp.asarray(loc), jnp.asarray(scale))
+        assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)
+
+
+def test_interior_densities_match_scipy_and_the_general_vamp_prior():
+    from jaxdepth import priors
+    from jaxdepth.objectives import vdn_posterior as vp
+
+    loc, scale = _interior_params()
+    x = np.asarray(vp.sample(jax.random.key(1), loc, scale, LO, HI, 4))
+    got = np.asarray(vp.log_prob(x, loc, scale, LO, HI), np.float64)
+    # the reference sees the float32 bounds the function computes with (a location on a
+    # bound at sigma = 1e-6 is otherwise 2e-4 sd outside it)
+    lo, hi = float(np.float32(LO)), float(np.float32(HI))
+    x64, loc64, sc64 = (v.astype(np.float64) for v in (x, loc, scale))
+    want = scipy.stats.truncnorm.logpdf(x64, (lo - loc64) / sc64, (hi - loc64) / sc64,
+                                        loc=loc64, scale=sc64)
+    np.testing.assert_allclose(got, want, rtol=2e-6, atol=2e-5)
+    pl, ps = loc.reshape(6, 11, 1), scale.reshape(6, 11, 1)      # K = 6 components per pixel
+    xs = x.reshape(4, 6, 11, 1)[:, :2]                          # (S, B = 2, 11, 1)
+    mix = np.asarray(vp.mixture_log_prob(jnp.asarray(xs), pl, ps, LO, HI))
+    ref = np.asarray(priors.vamp_prior_log_prob(jnp.asarray(xs), pl, ps, LO, HI))
+    np.testing.assert_allclose(mix, ref, rtol=2e-6, atol=1e-4)
