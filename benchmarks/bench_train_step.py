@@ -15,7 +15,8 @@ right after the steps (the machine's peak under the load of that moment).
 
 Methods: monodepth2; vdn (S = 10, the default VampPrior with K = 20 pseudo-images at the
 training size); vdn_fixed (S = 10, the fixed TN(0.5, 2) prior: the sample path alone, the
-cost the PyTorch "VDN-style" reference measures); planes (4-channel input, Normal-to-Depth
+cost the PyTorch "VDN-style" reference measures); vdn_fixed_remat (the same with
+--sample_batch 1: `lax.map` over the rematerialised per-sample loss); planes (4-channel input, Normal-to-Depth
 head, continuous superpixel smoothness, normal loss; superpixels a grid of 16x16 blocks).
 A method that `methods.available()` does not list is skipped with a note.
 """
@@ -36,6 +37,8 @@ METHODS = {
     "monodepth2": ("monodepth2", {}),
     "vdn": ("vdn", {"vdn": {"num_samples": 10, "prior": "vamp"}}),
     "vdn_fixed": ("vdn", {"vdn": {"num_samples": 10, "prior": "fixed"}}),
+    "vdn_fixed_remat": ("vdn", {"vdn": {"num_samples": 10, "prior": "fixed",
+                                        "sample_batch": 1}}),
     "planes": ("planes", {}),
 }
 

@@ -27,7 +27,6 @@ XLA estimate exceeds --max_gib is compiled but not run.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time

@@ -219,6 +219,29 @@ def test_pair_translations_invert_frames_before_the_target():
             np.testing.assert_allclose(got[b, j], want, atol=1e-6)
 
 
+def test_wrapper_reads_any_outputs_with_translations():
+    """VDN / plane outputs are other NamedTuples with the same pose fields; outputs with only
+    `translation` use it as is; outputs without it are rejected by name."""
+    from typing import NamedTuple
+
+    class Other(NamedTuple):
+        mu: jnp.ndarray
+        translation: jnp.ndarray
+
+    outputs, batch = _fake(np.random.default_rng(5))
+    wrapped = scale.with_scale_terms(lambda o, b, k: (jnp.float32(0.0), {}),
+                                     _cfg(velocity_weight=1.0))
+    loss, _ = wrapped(Other(outputs.disps[0], outputs.translation), batch, jax.random.key(0))
+    want = scale.velocity_loss(outputs.translation, batch.speed, batch.timestamps)
+    assert float(loss) == pytest.approx(float(want), rel=1e-6)
+
+    class NoPose(NamedTuple):
+        mu: jnp.ndarray
+
+    with pytest.raises(TypeError, match="translation"):
+        wrapped(NoPose(outputs.disps[0]), batch, jax.random.key(0))
+
+
 # ----------------------------------------------------------------------------- set-up wiring
 
 def test_config_checks_name_the_flag():
