@@ -39,6 +39,7 @@ SUITE = {
     "train_step": ("bench_train_step.py", [], [], 7200),
     "inference": ("bench_inference.py", [], [], 1200),
     "tsdf": ("bench_tsdf.py", [], [], 900),
+    "manydepth": ("bench_manydepth.py", [], [], 3600),
     "loader": ("bench_loader.py", ["--frames", "10", "--threads", "1,2", "--batch", "2"], [],
                1200),
     "mesh_metrics": ("bench_mesh_metrics.py", ["--points", "5000", "--trimesh_points", "50",

@@ -34,6 +34,7 @@ flags.DEFINE_integer("num_test_samples", 0, "VDN: posterior samples for the dept
                      "(0 = the checkpoint's --num_test_samples)")
 flags.DEFINE_bool("materials", False, "with --uncertainty on synthetic data: uncertainty on "
                   "textureless vs textured materials (also <output>_materials.json)")
+flags.DEFINE_bool("multiframe", False, "ManyDepth: + previous frame (first frames: 1 frame)")
 FLAGS = flags.FLAGS
 
 
@@ -59,7 +60,8 @@ def main(argv):
             train_split_file=FLAGS.train_split_file, batch_size=FLAGS.batch_size,
             img_ext=FLAGS.img_ext, uncertainty=FLAGS.uncertainty, plot_dir=plot_dir,
             plot_prefix=os.path.basename(stem) + "_sparsification" if stem else "sparsification",
-            num_test_samples=FLAGS.num_test_samples, materials=FLAGS.materials)
+            num_test_samples=FLAGS.num_test_samples, materials=FLAGS.materials,
+            multiframe=FLAGS.multiframe)
     except (FileNotFoundError, ValueError) as e:
         sys.exit(f"evaluate.py: {e}")
     print(res["table"])

@@ -1,8 +1,10 @@
 """Depth maps for an image or a folder of images:
 
   python bin/infer.py IMAGE_OR_FOLDER --checkpoint runs/kitti_mono [--output_dir out/]
+  python bin/infer.py PREVIOUS TARGET --checkpoint runs/kitti_multiframe   # a frame pair
 
-Writes <name>_disp.png (colour-mapped disparity) and <name>_depth.npy per image, on CPU.
+Writes <name>_disp.png (colour-mapped disparity) and <name>_depth.npy per image, on CPU. With
+a multi-frame checkpoint a folder is a video: each frame uses the one before it.
 """
 import sys
 
@@ -17,15 +19,15 @@ def main(argv):
     from jaxdepth.training.flags import quiet_library_logs
 
     quiet_library_logs()
-    if len(argv) != 2:
-        raise app.UsageError("give exactly one IMAGE_OR_FOLDER")
+    if len(argv) not in (2, 3):
+        raise app.UsageError("give one IMAGE_OR_FOLDER, or a PREVIOUS TARGET frame pair")
     import os
 
     from jaxdepth.training.infer import infer, list_images
 
-    target = argv[1]
+    target = argv[-1]
     try:
-        paths = list_images(target)
+        paths = sum((list_images(p) for p in argv[1:]), [])
         out = FLAGS.output_dir or (target if os.path.isdir(target) else os.path.dirname(target))
         written = infer(paths, FLAGS.checkpoint, out or ".")
     except (FileNotFoundError, ValueError) as e:

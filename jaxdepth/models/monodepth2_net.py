@@ -14,6 +14,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from jaxdepth.models.depth_decoder import DepthDecoder
+from jaxdepth.models.pose_cnn import PoseCNN
 from jaxdepth.models.pose_decoder import PoseDecoder
 from jaxdepth.models.resnet import ResnetEncoder
 from jaxdepth.objectives.monodepth2 import DepthPoseOutputs
@@ -44,12 +45,18 @@ class DepthNet(nn.Module):
 
 
 class PoseNet(nn.Module):
-    """Frame pair (B, H, W, 6), temporally ordered -> (axisangle (B, 3), translation (B, 3))."""
+    """Frame pair (B, H, W, 6), temporally ordered -> (axisangle (B, 3), translation (B, 3)).
+
+    num_layers 18 / 34 / 50: Monodepth2's separate ResNet pose encoder + pose decoder;
+    0: the small PoseCNN (`jaxdepth.models.pose_cnn`, Monodepth2's posecnn option)."""
 
     num_layers: int = 18
 
     @nn.compact
     def __call__(self, pair, train: bool = False):
+        if self.num_layers == 0:
+            axisangle, translation = PoseCNN(num_frames_to_predict_for=1, name="cnn")(pair)
+            return axisangle[:, 0], translation[:, 0]
         feats = ResnetEncoder(num_layers=self.num_layers, num_input_images=2,
                               name="encoder")(pair, train=train)
         axisangle, translation = PoseDecoder(num_input_features=1, num_frames_to_predict_for=2,
@@ -58,21 +65,28 @@ class PoseNet(nn.Module):
 
 
 class Monodepth2Net(nn.Module):
-    """Depth of frame 0 and the poses of frame_ids[1:] relative to it."""
+    """Depth of frame 0 and the poses of frame_ids[1:] relative to it.
+
+    pose_net=False (ground-truth poses): no pose branch is built, so the variables have no
+    'pose' entry, and the outputs' axisangle / translation are None."""
 
     frame_ids: Sequence[int] = (0, -1, 1)
     num_layers: int = 18
     pose_num_layers: int = 18
     scales: Sequence[int] = (0, 1, 2, 3)
+    pose_net: bool = True
 
     def setup(self):
         self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales))
-        self.pose = PoseNet(num_layers=self.pose_num_layers)
+        if self.pose_net:
+            self.pose = PoseNet(num_layers=self.pose_num_layers)
 
     def __call__(self, batch, train: bool = False):
         images_aug = batch.images_aug
         target = images_aug[:, 0]
         disps = self.depth(target, train=train)
+        if not self.pose_net:
+            return DepthPoseOutputs(tuple(disps), None, None)
         axisangles, translations = [], []
         for j, fid in enumerate(self.frame_ids[1:], start=1):
             src = images_aug[:, j]

@@ -73,6 +73,8 @@ def apply_imagenet_weights(state: dict, path: str, num_layers: int = 18,
         pieces = {("depth", "encoder"): enc, ("pose", "encoder"): tile_first_conv(enc, 2)}
     params, stats = dict(state["params"]), dict(state["batch_stats"])
     for (net, part), var in pieces.items():
+        if net not in params or part not in params[net]:
+            continue   # no pose network (ground-truth poses) or the PoseCNN: nothing to put there
         where = f"{path}:{net}/{part}"
         params[net] = dict(params[net])
         params[net][part] = _graft(params[net][part], var["params"], where)

@@ -94,7 +94,8 @@ class TwoHeadDepthNet(nn.Module):
 class VDNNet(nn.Module):
     """VDN: posterior location / scale of frame 0, poses of frame_ids[1:], and (K > 0) the
     posterior of each pseudo-image. `apply(variables, batch, train=...)` reads
-    `batch.images_aug` and returns `VDNOutputs`."""
+    `batch.images_aug` and returns `VDNOutputs`. pose_net=False (ground-truth poses): no
+    pose branch, axisangle / translation are None."""
 
     frame_ids: Sequence[int] = (0, -1, 1)
     num_layers: int = 18
@@ -102,18 +103,23 @@ class VDNNet(nn.Module):
     scales: Sequence[int] = (0, 1, 2, 3)
     num_pseudo_inputs: int = 20
     second_activation: Callable = clip_scale
+    pose_net: bool = True
 
     def setup(self):
         self.depth = TwoHeadDepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
                                      second_activation=self.second_activation)
-        self.pose = PoseNet(num_layers=self.pose_num_layers)
+        if self.pose_net:
+            self.pose = PoseNet(num_layers=self.pose_num_layers)
         if self.num_pseudo_inputs > 0:
             self.pseudo_inputs = PseudoInputs(num=self.num_pseudo_inputs)
 
     def __call__(self, batch, train: bool = False):
         images_aug = batch.images_aug
         disps, scales = self.depth(images_aug[:, 0], train=train)
-        axisangle, translation = source_frame_poses(self.pose, images_aug, self.frame_ids, train)
+        axisangle = translation = None
+        if self.pose_net:
+            axisangle, translation = source_frame_poses(self.pose, images_aug, self.frame_ids,
+                                                        train)
         pseudo_disps = pseudo_scales = None
         if self.num_pseudo_inputs > 0:
             pseudo = self.pseudo_inputs(*images_aug.shape[2:4])

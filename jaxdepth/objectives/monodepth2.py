@@ -14,7 +14,9 @@ specified in methods.md §1.5-§1.8:
   resolution against the target image at that scale, weighted 1e-3 / 2^s;
 * total = mean over scales.
 
-The pose of source f is predicted from the temporally ordered pair and inverted for f < 0.
+The pose of source f is predicted from the temporally ordered pair and inverted for f < 0,
+or, with ground-truth poses (the ScanNet protocol, `pose_fn=ground_truth_poses`), read from
+`batch.poses_gt`; the choice is made once in `make_objective` (`POSE_SOURCES`).
 """
 from __future__ import annotations
 
@@ -30,8 +32,9 @@ class DepthPoseOutputs(NamedTuple):
     """What the Monodepth2 network pair returns.
 
     disps:       tuple over scales of (B, H / 2^s, W / 2^s, 1) sigmoid disparity.
-    axisangle:   (B, S, 3) per source frame (frame_ids[1:] order), as predicted.
-    translation: (B, S, 3).
+    axisangle:   (B, S, 3) per source frame (frame_ids[1:] order), as predicted; None
+                 when the network has no pose branch (ground-truth poses).
+    translation: (B, S, 3), or None likewise.
     """
 
     disps: tuple
@@ -45,6 +48,29 @@ def source_poses(axisangle, translation, frame_ids: Sequence[int]):
     mats = [geometry.pose_to_matrix(axisangle[:, j], translation[:, j], invert=fid < 0)
             for j, fid in enumerate(frame_ids[1:])]
     return jnp.stack(mats, axis=1)
+
+
+def predicted_poses(outputs, batch, frame_ids: Sequence[int]):
+    """(B, F - 1, 4, 4) target -> source transforms from the pose network's outputs."""
+    del batch
+    return source_poses(outputs.axisangle, outputs.translation, frame_ids)
+
+
+def ground_truth_poses(outputs, batch, frame_ids: Sequence[int]):
+    """(B, F - 1, 4, 4) target -> source transforms from `batch.poses_gt` (B, F, 4, 4),
+    whose frame axis follows frame_ids like the images (index 0, the target, is dropped)."""
+    del outputs
+    if batch.poses_gt is None:
+        raise ValueError("pose_source=gt: the batch has no poses_gt (use a dataset with "
+                         "ground-truth poses, e.g. --dataset=scannet)")
+    if batch.poses_gt.shape[1] != len(frame_ids):
+        raise ValueError(f"poses_gt has {batch.poses_gt.shape[1]} frames, frame_ids "
+                         f"{tuple(frame_ids)} {len(frame_ids)}")
+    return batch.poses_gt[:, 1:]
+
+
+# --pose_source -> the function giving the warps' source poses (chosen once per objective).
+POSE_SOURCES = {"net": predicted_poses, "gt": ground_truth_poses}
 
 
 def upsample_to(x, height, width):
@@ -79,11 +105,14 @@ def scale_image(batch, s):
 
 def monodepth2_loss(outputs: DepthPoseOutputs, batch, key, *, frame_ids, scales,
                     min_depth=0.1, max_depth=100.0, ssim_alpha=0.85,
-                    disparity_smoothness=1e-3, automask=True, identity_noise=1e-5):
-    """Monodepth2's training loss. Returns (loss scalar, aux dict of scalars)."""
+                    disparity_smoothness=1e-3, automask=True, identity_noise=1e-5,
+                    pose_fn=predicted_poses):
+    """Monodepth2's training loss. Returns (loss scalar, aux dict of scalars).
+
+    pose_fn(outputs, batch, frame_ids) -> (B, F - 1, 4, 4) source poses (`POSE_SOURCES`)."""
     images = batch.images
     _, _, height, width, _ = images.shape
-    T = source_poses(outputs.axisangle, outputs.translation, frame_ids)
+    T = pose_fn(outputs, batch, frame_ids)
     identity = identity_errors(images, ssim_alpha) if automask else None
     photo_terms, smooth_terms, mask_fracs = [], [], []
     total = 0.0
@@ -103,8 +132,14 @@ def monodepth2_loss(outputs: DepthPoseOutputs, batch, key, *, frame_ids, scales,
     aux = {"photometric": jnp.mean(jnp.stack(photo_terms)),
            "smoothness": jnp.mean(jnp.stack(smooth_terms)),
            "automask_fraction": mask_fracs[0],
-           "translation_norm": jnp.mean(jnp.linalg.norm(outputs.translation, axis=-1))}
+           "translation_norm": translation_norm(T)}
     return loss, aux
+
+
+def translation_norm(T):
+    """Mean length of the source translations of T (B, S, 4, 4); inverting a pose keeps the
+    length, so this equals the mean norm of the pose network's translation outputs."""
+    return jnp.mean(jnp.linalg.norm(T[..., :3, 3], axis=-1))
 
 
 def make_objective(cfg):
@@ -115,4 +150,5 @@ def make_objective(cfg):
                    scales=tuple(cfg.model.scales), min_depth=cfg.model.min_depth,
                    max_depth=cfg.model.max_depth, ssim_alpha=cfg.loss.ssim_alpha,
                    disparity_smoothness=cfg.loss.disparity_smoothness,
-                   automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise)
+                   automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise,
+                   pose_fn=POSE_SOURCES[cfg.model.pose_source])

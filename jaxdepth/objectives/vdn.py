@@ -60,7 +60,8 @@ class VDNOutputs(NamedTuple):
 
     disps:         tuple over scales of (B, H / 2^s, W / 2^s, 1) sigmoid disparity (location).
     scales:        tuple over scales of (B, H / 2^s, W / 2^s, 1) second-head output.
-    axisangle:     (B, F - 1, 3) per source frame; translation: (B, F - 1, 3).
+    axisangle:     (B, F - 1, 3) per source frame; translation: (B, F - 1, 3); both None
+                   without a pose network (ground-truth poses).
     pseudo_disps:  None, or tuple over scales of (K, H / 2^s, W / 2^s, 1): the location the
                    network predicts for each VampPrior pseudo-image.
     pseudo_scales: None, or tuple over scales of (K, H / 2^s, W / 2^s, 1).
@@ -217,19 +218,20 @@ def posterior_samples(outputs: VDNOutputs, key, height, width, min_depth, max_de
 def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior = VAMP_PRIOR,
              min_depth=0.1, max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3,
              automask=True, identity_noise=1e-5, num_samples=10, kl_weight=1e-2,
-             sample_batch=0):
+             sample_batch=0, pose_fn=md2.predicted_poses):
     """VDN's negative ELBO (module docstring). Returns (loss scalar, aux dict of scalars).
 
     All decoder scales are one vectorised computation: their full-resolution posteriors are
     stacked on a scale axis, sampled with one call ((S, n_scales, B, H, W, 1) samples from
     `sample_key`), and the per-sample, per-scale term (photometric + KL) is vmapped over the
     scale axis inside `map_samples` over the sample axis. The automask noise of scale s uses
-    fold_in(noise_key, s), as Monodepth2 draws one per scale.
+    fold_in(noise_key, s), as Monodepth2 draws one per scale. pose_fn gives the source poses
+    (`monodepth2.POSE_SOURCES`: the pose network's, or batch.poses_gt).
     """
     images = batch.images
     _, _, height, width, _ = images.shape
     low, high = disparity_bounds(min_depth, max_depth)
-    T = md2.source_poses(outputs.axisangle, outputs.translation, frame_ids)
+    T = pose_fn(outputs, batch, frame_ids)
     identity = md2.identity_errors(images, ssim_alpha) if automask else None
     sample_key, noise_key = jax.random.split(key)
     loc, scale, samples = posterior_samples(outputs, sample_key, height, width, min_depth,
@@ -257,7 +259,7 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
     aux = {"photometric": jnp.mean(photo), "kl": jnp.mean(kl), "smoothness": jnp.mean(smooth),
            "automask_fraction": jnp.mean(mask[:, 0]),
            "mean_scale": jnp.mean(outputs.scales[0]),
-           "translation_norm": jnp.mean(jnp.linalg.norm(outputs.translation, axis=-1))}
+           "translation_norm": md2.translation_norm(T)}
     return loss, aux
 
 
@@ -270,4 +272,4 @@ def make_objective(cfg):
         ssim_alpha=cfg.loss.ssim_alpha, disparity_smoothness=cfg.loss.disparity_smoothness,
         automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise,
         num_samples=cfg.vdn.num_samples, kl_weight=cfg.vdn.kl_weight,
-        sample_batch=cfg.vdn.sample_batch)
+        sample_batch=cfg.vdn.sample_batch, pose_fn=md2.POSE_SOURCES[cfg.model.pose_source])

@@ -16,7 +16,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class DataConfig:
-    dataset: str = "kitti"             # kitti | kitti_odom | synthetic
+    dataset: str = "kitti"             # one of DATASETS (kitti, ..., synthetic_scannet)
     data_path: str = "data/kitti"
     split: str = "eigen_zhou"          # a folder under splits/ (or under data_path/splits)
     train_split_file: str = ""         # overrides split/train_files.txt
@@ -45,6 +45,7 @@ class ModelConfig:
     scales: tuple = (0, 1, 2, 3)
     min_depth: float = 0.1
     max_depth: float = 100.0
+    pose_source: str = "net"           # net (pose network) | gt (batch.poses_gt, no pose network)
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,7 @@ class LossConfig:
     ssim_alpha: float = 0.85           # 0 disables SSIM (Monodepth2's --no_ssim)
     disparity_smoothness: float = 1e-3
     automask: bool = True
+    automask_warmup_epochs: int = 0    # train without the automask for this many epochs first
     identity_noise: float = 1e-5
 
 
@@ -128,6 +130,20 @@ class ScaleConfig:
 
 
 @dataclass(frozen=True)
+class MultiFrameConfig:
+    """ManyDepth's adaptive cost volume (--method manydepth; defaults: methods.md §6.5)."""
+    num_depth_bins: int = 96           # depth hypotheses of the cost volume
+    matching_border: int = 2           # samples this close to the lookup map's edge are invalid
+    depth_bin_momentum: float = 0.99   # EMA weight of the old adaptive depth range
+    min_depth_bin_init: float = 0.1    # initial adaptive range (m)
+    max_depth_bin_init: float = 10.0
+    static_camera_prob: float = 0.25   # per sample: lookup frame replaced by the target
+    missing_frame_prob: float = 0.25   # per sample: lookup pose zeroed (empty cost volume)
+    freeze_teacher_epoch: int = 15     # teacher, pose net and depth range frozen from here
+    consistency_weight: float = 1.0    # L1 to the single-frame teacher on untrusted pixels
+
+
+@dataclass(frozen=True)
 class Config:
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -137,6 +153,7 @@ class Config:
     vdn: VDNConfig = field(default_factory=VDNConfig)
     planes: PlanesConfig = field(default_factory=PlanesConfig)
     scale: ScaleConfig = field(default_factory=ScaleConfig)
+    multiframe: MultiFrameConfig = field(default_factory=MultiFrameConfig)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
@@ -174,8 +191,14 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"--frame_ids={list(d.frame_ids)}: the first frame must be 0 (target)")
     if len(set(d.frame_ids)) != len(d.frame_ids) or len(d.frame_ids) < 2:
         raise ConfigError(f"--frame_ids={list(d.frame_ids)}: need the target and >= 1 distinct source")
-    if m.num_layers not in (18, 34, 50) or m.pose_num_layers not in (18, 34, 50):
+    if cfg.loss.automask_warmup_epochs < 0:
+        raise ConfigError(f"--automask_warmup_epochs={cfg.loss.automask_warmup_epochs}: must "
+                          "be >= 0")
+    if m.num_layers not in (18, 34, 50):
         raise ConfigError(f"--num_layers={m.num_layers}: must be 18, 34 or 50")
+    if m.pose_num_layers not in (0, 18, 34, 50):
+        raise ConfigError(f"--pose_num_layers={m.pose_num_layers}: must be 18, 34 or 50 (ResNet "
+                          "pose encoder) or 0 (PoseCNN)")
     if not (0 < m.min_depth < m.max_depth):
         raise ConfigError(f"--min_depth={m.min_depth} --max_depth={m.max_depth}: need 0 < min < max")
     if sorted(m.scales) != list(m.scales) or m.scales[0] != 0 or max(m.scales) > 3:
@@ -189,11 +212,42 @@ def validate(cfg: Config) -> Config:
     if cfg.run.num_processes > 1 and o.batch_size % cfg.run.num_processes:
         raise ConfigError(f"--batch_size={o.batch_size}: must be divisible by "
                           f"--num_processes={cfg.run.num_processes}")
+    _validate_poses(cfg)
     _validate_vdn(cfg)
     _validate_planes(cfg)
     _validate_scale(cfg)
+    _validate_multiframe(cfg)
     return cfg
 
+
+DATASETS = ("kitti", "kitti_odom", "synthetic", "scannet", "synthetic_scannet")
+SCANNET_DATASETS = ("scannet", "synthetic_scannet")
+# Methods whose objective takes the source poses from `objectives.monodepth2.POSE_SOURCES`.
+GT_POSE_METHODS = ("monodepth2", "vdn")
+
+
+def _validate_poses(cfg: Config):
+    d, m = cfg.data, cfg.model
+    if d.dataset not in DATASETS:
+        raise ConfigError(f"--dataset={d.dataset}: unknown ({', '.join(DATASETS)})")
+    if d.dataset in SCANNET_DATASETS and not set(d.frame_ids) <= {0, -1, 1}:
+        raise ConfigError(f"--frame_ids={','.join(map(str, d.frame_ids))}: the ScanNet protocol "
+                          "has one source before and one after the target (0,-1,1)")
+    if d.dataset in SCANNET_DATASETS and cfg.run.evaluate_after:
+        raise ConfigError(f"--evaluate_after: the Eigen-protocol table needs KITTI-layout data, "
+                          f"not --dataset={d.dataset} (use bin/reconstruct.py)")
+    if m.pose_source not in ("net", "gt"):
+        raise ConfigError(f"--pose_source={m.pose_source}: net (pose network) or gt "
+                          "(ground-truth poses of the dataset)")
+    if m.pose_source != "gt":
+        return
+    if cfg.loss.method not in GT_POSE_METHODS:
+        raise ConfigError(f"--pose_source=gt: supported for --method "
+                          f"{' / '.join(GT_POSE_METHODS)}, not {cfg.loss.method}")
+    if cfg.scale.velocity_weight > 0 or cfg.scale.gps_weight > 0:
+        raise ConfigError("--pose_source=gt: the velocity / GPS terms supervise the pose "
+                          "network, which ground-truth poses replace; set --velocity_weight=0 "
+                          "--gps_weight=0")
 
 
 def _validate_planes(cfg: Config):
@@ -257,6 +311,33 @@ def _validate_scale(cfg: Config):
         raise ConfigError("--gps_weight_schedule=g2s_epoch: not available in training yet "
                           "(the train step does not pass the epoch to the objective); use "
                           "constant")
+
+
+def _validate_multiframe(cfg: Config):
+    mf = cfg.multiframe
+    if mf.num_depth_bins < 2:
+        raise ConfigError(f"--num_depth_bins={mf.num_depth_bins}: must be >= 2")
+    if mf.matching_border < 0:
+        raise ConfigError(f"--matching_border={mf.matching_border}: must be >= 0")
+    if not 0.0 <= mf.depth_bin_momentum < 1.0:
+        raise ConfigError(f"--depth_bin_momentum={mf.depth_bin_momentum}: must be in [0, 1)")
+    if not 0.0 < mf.min_depth_bin_init < mf.max_depth_bin_init:
+        raise ConfigError(f"--min_depth_bin_init={mf.min_depth_bin_init} "
+                          f"--max_depth_bin_init={mf.max_depth_bin_init}: need 0 < min < max")
+    for name in ("static_camera_prob", "missing_frame_prob"):
+        if not 0.0 <= getattr(mf, name) <= 1.0:
+            raise ConfigError(f"--{name}={getattr(mf, name)}: must be in [0, 1]")
+    if mf.static_camera_prob + mf.missing_frame_prob > 1.0:
+        raise ConfigError(f"--static_camera_prob={mf.static_camera_prob} + --missing_frame_prob="
+                          f"{mf.missing_frame_prob}: the two augmentations exclude each other, "
+                          "their probabilities must sum to <= 1")
+    if mf.freeze_teacher_epoch < 0:
+        raise ConfigError(f"--freeze_teacher_epoch={mf.freeze_teacher_epoch}: must be >= 0")
+    if mf.consistency_weight < 0:
+        raise ConfigError(f"--consistency_weight={mf.consistency_weight}: must be >= 0")
+    if cfg.loss.method == "manydepth" and -1 not in cfg.data.frame_ids:
+        raise ConfigError(f"--frame_ids={','.join(map(str, cfg.data.frame_ids))}: "
+                          "--method=manydepth needs frame -1 (the cost volume's lookup frame)")
 
 
 def lr_boundaries(optim: OptimConfig, steps_per_epoch: int) -> dict:

@@ -9,7 +9,7 @@ import jax
 from jaxdepth.data.augment import AugmentSettings
 from jaxdepth.data.kitti import KITTIOdometryDataset, KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
-from jaxdepth.training.config import Config, ConfigError
+from jaxdepth.training.config import SCANNET_DATASETS, Config, ConfigError
 
 
 class Loaders(NamedTuple):
@@ -18,9 +18,29 @@ class Loaders(NamedTuple):
     steps_per_epoch: int
 
 
+def scannet_scene_lists(root: str, which: str) -> list:
+    """Where a ScanNet root keeps its scene list for 'train' / 'val' (ScanNet's own file
+    names, scannetv2_<which>.txt, under splits/ or at the root)."""
+    return [os.path.join(root, "splits", f"scannetv2_{which}.txt"),
+            os.path.join(root, f"scannetv2_{which}.txt")]
+
+
 def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
-    """Generates the synthetic driving data into --data_path unless it is already there."""
+    """Generates the synthetic driving data (or, for --dataset=synthetic_scannet, the indoor
+    scenes in the ScanNet layout) into --data_path unless it is already there."""
     root = cfg.data.data_path
+    if cfg.data.dataset == "synthetic_scannet":
+        if os.path.isfile(scannet_scene_lists(root, "train")[0]):
+            return root
+        from jaxdepth.data import synthetic_scannet
+
+        print(f"generating synthetic indoor scenes (ScanNet layout) in {root} ...")
+        n = cfg.data.synthetic_sequences
+        synthetic_scannet.write_indoor_dataset(
+            root, num_scenes=n, frames_per_scene=cfg.data.synthetic_frames,
+            width=cfg.data.synthetic_width, height=cfg.data.synthetic_height,
+            seed=cfg.run.seed, val_scenes=max(1, n // 3), progress=progress)
+        return root
     if os.path.isfile(os.path.join(root, "splits", "train_files.txt")):
         return root
     from jaxdepth.data import synthetic
@@ -43,6 +63,13 @@ def split_file(cfg: Config, which: str) -> str:
         if not os.path.isfile(explicit):
             raise ConfigError(f"--{which}_split_file={explicit}: no such file")
         return explicit
+    if cfg.data.dataset in SCANNET_DATASETS:
+        candidates = scannet_scene_lists(cfg.data.data_path, which)
+        found = [c for c in candidates if os.path.isfile(c)]
+        if found or which == "val":
+            return found[0] if found else ""
+        raise ConfigError(f"--dataset={cfg.data.dataset}: no scene list {which} in "
+                          + ", ".join(candidates) + f" (or pass --{which}_split_file)")
     candidates = []
     if cfg.data.dataset == "synthetic":
         candidates.append(os.path.join(cfg.data.data_path, "splits", f"{which}_files.txt"))
@@ -59,8 +86,28 @@ def split_file(cfg: Config, which: str) -> str:
                       + ", ".join(candidates))
 
 
+def make_scannet_dataset(cfg: Config, scene_list: str, *, train: bool, depth_gt=False):
+    """ScanNet scenes under the VDN protocol (targets every 10th frame, poses_gt always)."""
+    from jaxdepth.data.scannet import ScanNetDataset
+
+    d = cfg.data
+    augment = (AugmentSettings(color_jitter=d.color_jitter, flip=d.flip, zoom_prob=d.zoom_prob)
+               if train else None)
+    ds = ScanNetDataset(d.data_path, scene_list=scene_list, height=d.height, width=d.width,
+                        frame_ids=tuple(d.frame_ids), load_depth=bool(depth_gt), augment=augment,
+                        seed=cfg.run.seed)
+    if not len(ds):
+        raise ConfigError(f"--dataset={d.dataset}: no sample in {scene_list} satisfies the "
+                          f"source rule ({ds.stats})")
+    return ds
+
+
 def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, **kwargs):
     d = cfg.data
+    if d.dataset in SCANNET_DATASETS:
+        return make_scannet_dataset(cfg, split_path, train=train, depth_gt=depth_gt)
+    if cfg.model.pose_source == "gt":    # KITTI raw: oxts; odometry: its pose files
+        kwargs.setdefault("load_poses", True)
     common = dict(height=d.height, width=d.width, frame_ids=tuple(d.frame_ids),
                   img_ext=d.img_ext, is_train=train, skip_bad_samples=d.skip_bad_samples,
                   seed=cfg.run.seed)
@@ -77,7 +124,8 @@ def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, *
                                **common)
     if d.dataset == "kitti_odom":
         return KITTIOdometryDataset(d.data_path, split_file=split_path, **common)
-    raise ConfigError(f"--dataset={d.dataset}: unknown (kitti, kitti_odom, synthetic)")
+    raise ConfigError(f"--dataset={d.dataset}: unknown (kitti, kitti_odom, synthetic, scannet, "
+                      "synthetic_scannet)")
 
 
 def scale_options(cfg: Config) -> dict:
@@ -117,10 +165,12 @@ class RelativeTimes:
 
 
 def build_loaders(cfg: Config) -> Loaders:
-    if cfg.data.dataset == "synthetic":
+    if cfg.data.dataset in ("synthetic", "synthetic_scannet"):
         ensure_synthetic(cfg, progress=cfg.run.progress)
     if not os.path.isdir(cfg.data.data_path):
-        raise ConfigError(f"--data_path={cfg.data.data_path}: no such directory")
+        hint = (" (--dataset=synthetic_scannet generates indoor scenes in this layout)"
+                if cfg.data.dataset == "scannet" else "")
+        raise ConfigError(f"--data_path={cfg.data.data_path}: no such directory{hint}")
     pc, pi = jax.process_count(), jax.process_index()
     train_ds = make_dataset(cfg, split_file(cfg, "train"), train=True, **scale_options(cfg))
     if scale_options(cfg):
@@ -135,9 +185,10 @@ def build_loaders(cfg: Config) -> Loaders:
     val_path = split_file(cfg, "val")
     if val_path and cfg.run.val_every:
         # Synthetic data carry dense ground truth; KITTI raw validation uses the velodyne scan.
-        gt = "improved" if cfg.data.dataset == "synthetic" else "velodyne"
-        val_ds = make_dataset(cfg, val_path, train=False,
-                              depth_gt=gt if cfg.data.dataset != "kitti_odom" else False)
+        gt = {"synthetic": "improved", "kitti_odom": False}.get(cfg.data.dataset, "velodyne")
+        if cfg.data.dataset in SCANNET_DATASETS:
+            gt = True
+        val_ds = make_dataset(cfg, val_path, train=False, depth_gt=gt)
         val_bs = max(pc, min(bs, len(val_ds)) // pc * pc)
         if len(val_ds) >= val_bs:
             val = BatchLoader(val_ds, val_bs, shuffle=False, drop_last=True,

@@ -122,7 +122,7 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
                         gt_file="", scaling="median", baselines=False, train_split_file="",
                         batch_size=4, img_ext="", progress=True, uncertainty=False,
                         plot_dir="", plot_prefix="sparsification", num_test_samples=0,
-                        materials=False) -> Dict:
+                        materials=False, multiframe=False) -> Dict:
     """Evaluates a checkpoint on a split; returns {'rows': {name: metrics}, 'table': str}.
 
     uncertainty: also AUSE / AURG (abs_rel, rmse, a1) of the method's 'uncertainty' map in
@@ -130,7 +130,9 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
     plot_dir one PNG per metric, <plot_dir>/<plot_prefix>_<metric>.png ('plots');
     materials (synthetic data, with uncertainty): the median-normalised uncertainty on the
     textureless vs textured materials ('materials', `uncertainty_by_material`);
-    num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN).
+    num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN);
+    multiframe: predict with the previous frame as well (multi-frame methods; frames at a
+    sequence start fall back to the single-frame network, counted under 'multiframe').
     """
     if materials and not uncertainty:
         raise ValueError("--materials compares uncertainties: give --uncertainty too")
@@ -138,8 +140,15 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
     if num_test_samples:
         cfg = replace(cfg, vdn=dict(num_test_samples=num_test_samples))
         method = methods.get(cfg)
+    if multiframe and (uncertainty or not getattr(method, "multiframe", False)):
+        raise ValueError(f"--multiframe: needs a multi-frame checkpoint ({cfg.loss.method} is "
+                         "single-frame) and no --uncertainty")
     gts = ground_truth(data_path, split_file, gt, gt_file)
-    if uncertainty:
+    mf_info = {}
+    if multiframe:
+        disps, mf_info = method.predict_split_multiframe(variables, cfg, data_path, split_file,
+                                                         batch_size, img_ext, progress)
+    elif uncertainty:
         from jaxdepth.training import evaluate_uncertainty as evu
 
         maps = evu.predict_maps(method, variables, cfg, data_path, split_file,
@@ -179,6 +188,10 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
     title = (f"{os.path.basename(split_file)}: {len(gts)} images, {gt} ground truth"
              f"{', Garg crop' if crop else ''}, depth cap 80 m")
     table = format_table(rows, title)
+    if mf_info:
+        from jaxdepth.training.multiframe_eval import describe
+
+        table += "\n" + describe(mf_info)
     plots = []
     if uncertainty:
         table += "\n" + evu.format_uncertainty_table(rows)
@@ -190,7 +203,8 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
     extra = {k: float(v) for k, v in rows[next(iter(rows))].items()
              if k.startswith("scale_ratio")}
     return {"rows": rows, "table": table, "scale_ratio": extra, "num_images": len(gts),
-            "sparsification": spars, "plots": plots, "materials": by_material}
+            "sparsification": spars, "plots": plots, "materials": by_material,
+            "multiframe": mf_info}
 
 
 def evaluate_after_training(cfg: Config) -> Dict:

@@ -15,7 +15,8 @@ from jaxdepth.training import config as cfg_lib
 FLAGS = flags.FLAGS
 
 _HELP = {
-    "dataset": "kitti | kitti_odom | synthetic",
+    "dataset": "kitti | kitti_odom | synthetic | scannet (SensReader export, VDN protocol) | "
+               "synthetic_scannet (indoor rooms in the ScanNet layout, generated when absent)",
     "data_path": "root of the KITTI raw tree (or where synthetic data is generated)",
     "split": "split name: a folder with train_files.txt / val_files.txt under splits/ or "
              "<data_path>/splits",
@@ -35,15 +36,21 @@ _HELP = {
     "synthetic_width": "synthetic data: rendered width",
     "synthetic_height": "synthetic data: rendered height",
     "num_layers": "depth encoder ResNet depth (18, 34, 50)",
-    "pose_num_layers": "pose encoder ResNet depth (18, 34, 50)",
+    "pose_num_layers": "pose encoder ResNet depth (18, 34, 50), or 0 for the small PoseCNN "
+                       "of Zhou et al. (Monodepth2's --pose_model_type posecnn)",
     "weights_init": "ImageNet ResNet weights converted by bin/convert_weights.py; empty = scratch",
     "scales": "decoder scales used in the loss",
     "min_depth": "minimum depth of the disparity range (m)",
     "max_depth": "maximum depth of the disparity range (m)",
+    "pose_source": "net: poses from the pose network | gt: the dataset's ground-truth poses "
+                   "(ScanNet protocol; KITTI from oxts), no pose network is built",
     "method": "training objective: monodepth2",
     "ssim_alpha": "SSIM weight in the photometric error (0 = L1 only)",
     "disparity_smoothness": "edge-aware smoothness weight",
     "automask": "Monodepth2 auto-masking of static pixels",
+    "automask_warmup_epochs": "with --automask, train this many epochs without it first: from "
+                              "random weights the identity wins most pixels and the automask "
+                              "keeps the networks there (0 = automask from the first step)",
     "identity_noise": "std of the tie-breaking noise added to the identity errors",
     "batch_size": "global batch size (split over all devices and processes)",
     "learning_rate": "Adam learning rate",
@@ -106,6 +113,18 @@ _HELP = {
                              "image gradient is below this (0 = Eq. 7)",
     "normal_loss_weight": "planes: weight alpha of the normal loss (Eq. 10); 0 disables it",
     "normal_loss_kind": "planes: l1 (Eq. 10) | std (per-superpixel standard deviation)",
+    # multi-frame depth (--method manydepth)
+    "num_depth_bins": "manydepth: depth hypotheses of the cost volume",
+    "matching_border": "manydepth: cost-volume samples this close to the lookup map's edge "
+                       "are invalid (pixels)",
+    "depth_bin_momentum": "manydepth: moving-average weight of the old adaptive depth range",
+    "min_depth_bin_init": "manydepth: initial lower end of the adaptive depth range (m)",
+    "max_depth_bin_init": "manydepth: initial upper end of the adaptive depth range (m)",
+    "static_camera_prob": "manydepth: per-sample probability of the static-camera augmentation",
+    "missing_frame_prob": "manydepth: per-sample probability of the missing-frame augmentation",
+    "freeze_teacher_epoch": "manydepth: epoch from which the teacher, the pose network and the "
+                            "adaptive depth range are frozen",
+    "consistency_weight": "manydepth: weight of the L1 consistency loss to the teacher",
 }
 
 # one flag per field of every Config section (field names are unique across sections)

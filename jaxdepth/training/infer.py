@@ -29,10 +29,15 @@ def list_images(path: str) -> List[str]:
 def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = True) -> List[str]:
     """Predicts each image at the training resolution, resizes back to the image size and
     writes `<name>_disp.png` (magma colour map) and `<name>_depth.npy` (float32 metres up to
-    the model's scale). Returns the written paths."""
+    the model's scale). Returns the written paths. A multi-frame checkpoint (ManyDepth) reads
+    `paths` as consecutive frames: each uses the one before it (`infer_sequence`)."""
     from tqdm.auto import tqdm
 
     cfg, method, variables = load_checkpoint(checkpoint)
+    if getattr(method, "multiframe", False):
+        from jaxdepth.training.multiframe_eval import infer_sequence
+
+        return infer_sequence(paths, method, variables, cfg, output_dir, progress=progress)
     os.makedirs(output_dir, exist_ok=True)
     written = []
     for path in tqdm(paths, disable=not progress, desc="infer", unit="img"):
@@ -40,10 +45,18 @@ def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = T
         h0, w0 = rgb.shape[:2]
         x = cv2.resize(rgb, (cfg.data.width, cfg.data.height), interpolation=cv2.INTER_AREA)
         disp = method.predict(variables, (x.astype(np.float32) / 255.0)[None])["disp"]
-        disp = cv2.resize(disp[0, ..., 0], (w0, h0), interpolation=cv2.INTER_LINEAR)
-        depth = (1.0 / np.maximum(disp, 1e-8)).astype(np.float32)
-        stem = os.path.join(output_dir, os.path.splitext(os.path.basename(path))[0])
-        cv2.imwrite(stem + "_disp.png", colormap(disp)[..., ::-1])
-        np.save(stem + "_depth.npy", depth)
-        written += [stem + "_disp.png", stem + "_depth.npy"]
+        written += write_prediction(path, disp, (h0, w0), output_dir)
     return written
+
+
+def write_prediction(path: str, disp, size, output_dir: str) -> list:
+    """Writes <stem>_disp.png (colour-mapped) and <stem>_depth.npy for the image at `path`.
+
+    disp: (1, h, w, 1) scaled disparity at the network's size; size: (H, W) of the image,
+    to which it is resized bilinearly. Returns the two paths."""
+    disp = cv2.resize(disp[0, ..., 0], (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+    depth = (1.0 / np.maximum(disp, 1e-8)).astype(np.float32)
+    stem = os.path.join(output_dir, os.path.splitext(os.path.basename(path))[0])
+    cv2.imwrite(stem + "_disp.png", colormap(disp)[..., ::-1])
+    np.save(stem + "_depth.npy", depth)
+    return [stem + "_disp.png", stem + "_depth.npy"]

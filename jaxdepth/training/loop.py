@@ -73,7 +73,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
 
     mesh = step_lib.make_mesh()
     method = methods.get(cfg)
-    optimizer, schedule = step_lib.make_optimizer(cfg, steps_per_epoch)
+    optimizer, schedule = method.make_optimizer(cfg, steps_per_epoch)
     global_bs = cfg.optim.batch_size
     # Shapes of one global batch (this process's slice, scaled up), for init and restore.
     local = step_lib.batch_spec(next(iter(train_loader.epoch(0))))
@@ -95,6 +95,12 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
         state = method.load_pretrained(state, cfg)
 
     step_fn = step_lib.make_train_step(method.model, method.objective, optimizer, mesh)
+    # Steps before `warmup_steps` use the objective without the automask (compiled on first use).
+    warmup_steps, warmup_fn = 0, None
+    if method.warmup_objective is not None:
+        warmup_steps = cfg.loss.automask_warmup_epochs * steps_per_epoch
+        warmup_fn = step_lib.make_train_step(method.model, method.warmup_objective, optimizer,
+                                             mesh)
     key = jax.random.key(cfg.run.seed + 1)
 
     def meta(step, epoch, metrics=None):
@@ -111,7 +117,8 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
             for batch in train_loader.epoch(epoch, start=first):
                 if step >= total_steps:
                     break
-                state, metrics = step_fn(state, step_lib.put_batch(batch, mesh), key)
+                fn = warmup_fn if step < warmup_steps else step_fn
+                state, metrics = fn(state, step_lib.put_batch(batch, mesh), key)
                 metrics = jax.device_get(metrics)
                 step += 1
                 if not (math.isfinite(float(metrics["loss"]))

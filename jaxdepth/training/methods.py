@@ -18,7 +18,7 @@ from jaxdepth import geometry, metrics, photometric
 from jaxdepth.models.monodepth2_net import Monodepth2Net
 from jaxdepth.objectives import monodepth2 as md2
 from jaxdepth.objectives import scale as scale_terms
-from jaxdepth.training.config import Config, ConfigError
+from jaxdepth.training.config import Config, ConfigError, replace
 from jaxdepth.training.logging import colormap
 
 _REGISTRY: Dict[str, type] = {}
@@ -29,6 +29,7 @@ _MODULES: Dict[str, str] = {
     "discrete": "jaxdepth.training.vdn_method",
     "self_teaching": "jaxdepth.training.vdn_method",
     "planes": "jaxdepth.training.planes_method",
+    "manydepth": "jaxdepth.training.manydepth_method",
 }
 
 
@@ -57,6 +58,11 @@ class Method:
         self.model = self.build_model(cfg)
         # Metric-scale terms (velocity / GPS) add to any method's objective, chosen here once.
         self.objective = scale_terms.with_scale_terms(self.build_objective(cfg), cfg)
+        # The automask warm-up trains first with the same objective minus the automask.
+        self.warmup_objective = None
+        if cfg.loss.automask and cfg.loss.automask_warmup_epochs > 0:
+            plain = replace(cfg, loss=dict(automask=False))
+            self.warmup_objective = scale_terms.with_scale_terms(self.build_objective(plain), plain)
         self._predict = jax.jit(self._predict_fn)
         self._visualize = jax.jit(self._visualize_fn)
 
@@ -64,10 +70,17 @@ class Method:
     def build_model(self, cfg: Config):
         return Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
                              pose_num_layers=cfg.model.pose_num_layers,
-                             scales=tuple(cfg.model.scales))
+                             scales=tuple(cfg.model.scales),
+                             pose_net=cfg.model.pose_source == "net")
 
     def build_objective(self, cfg: Config):
         return md2.make_objective(cfg)
+
+    def make_optimizer(self, cfg: Config, steps_per_epoch: int):
+        """(optax optimiser, learning-rate schedule); Adam with the step decay by default."""
+        from jaxdepth.training.step import make_optimizer
+
+        return make_optimizer(cfg, steps_per_epoch)
 
     def _predict_fn(self, variables, image):
         cfg = self.cfg
@@ -80,7 +93,7 @@ class Method:
         outputs = self.model.apply(variables, batch, train=False)
         sig = outputs.disps[0]
         _, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
-        T = md2.source_poses(outputs.axisangle, outputs.translation, cfg.data.frame_ids)
+        T = md2.POSE_SOURCES[cfg.model.pose_source](outputs, batch, cfg.data.frame_ids)
         reproj = md2.reprojection_errors(batch.images, depth, batch.K, T, cfg.loss.ssim_alpha)
         ident = md2.identity_errors(batch.images, cfg.loss.ssim_alpha)
         _, mask = photometric.min_reprojection(reproj, ident if cfg.loss.automask else None)
@@ -116,6 +129,10 @@ class Method:
             out[k] = v.astype(np.float32) if k.endswith("mask") else colormap(v)
         return out
 
+    def _validation_depth(self, variables, batch):
+        """(B, H, W, 1) depth the validation pass scores for `batch`."""
+        return self.predict(variables, batch.images[:, 0])["depth"]
+
     def validate(self, state, loader, cfg: Config) -> dict:
         """Median-scaled depth metrics on the validation split (its depth_gt at training
         resolution, capped at 80 m, no crop: an indicative number, not the Eigen protocol)."""
@@ -126,7 +143,7 @@ class Method:
                 break
             if batch.depth_gt is None:
                 return {}
-            depth = self.predict(variables, batch.images[:, 0])["depth"]
+            depth = self._validation_depth(variables, batch)
             gts.extend(np.asarray(batch.depth_gt))
             preds.extend(depth[..., 0])
         if not gts:

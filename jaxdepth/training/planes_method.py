@@ -15,7 +15,7 @@ from typing import Optional
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdepth import geometry, metrics
+from jaxdepth import geometry
 from jaxdepth.data.calib import normalised_intrinsics
 from jaxdepth.data.superpixels import SuperpixelSettings, compute_superpixels
 from jaxdepth.models import planes_net
@@ -96,21 +96,6 @@ class PlanesMethod(Method):
         return planes_net.apply_imagenet_weights(state, cfg.model.weights_init,
                                                  cfg.planes.input_channels)
 
-    def validate(self, state, loader, cfg: Config) -> dict:
-        """As `Method.validate`, predicting with the batch's own K and superpixels."""
-        variables = self.variables(state)
-        gts, preds = [], []
-        for i, batch in enumerate(loader.epoch(0)):
-            if cfg.run.val_batches and i >= cfg.run.val_batches:
-                break
-            if batch.depth_gt is None:
-                return {}
-            depth = self.predict(variables, batch.images[:, 0], batch.K,
-                                 batch.superpixels)["depth"]
-            gts.extend(np.asarray(batch.depth_gt))
-            preds.extend(depth[..., 0])
-        if not gts:
-            return {}
-        res = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3, max_depth=80.0,
-                                     scaling="median")
-        return {k: float(res[k]) for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1")}
+    def _validation_depth(self, variables, batch):
+        """Validation predicts with the batch's own K and superpixels."""
+        return self.predict(variables, batch.images[:, 0], batch.K, batch.superpixels)["depth"]

@@ -1,0 +1,106 @@
+"""Two-frame prediction for evaluation and inference with a multi-frame method (ManyDepth).
+
+Every test frame whose previous frame exists is predicted by the multi-frame network with
+that frame as the cost volume's lookup; a frame at the start of a sequence (frame index 0,
+or no file for index - 1) falls back to the single-frame teacher. The fallbacks are counted
+and named, so the protocol of a reported number is explicit.
+"""
+from __future__ import annotations
+
+import os
+from typing import List
+
+import cv2
+import numpy as np
+
+from jaxdepth.data import io
+from jaxdepth.data.calib import normalised_intrinsics
+from jaxdepth.data.kitti import KITTIRawDataset
+from jaxdepth.data.loader import BatchLoader
+from jaxdepth.data.splits import read_split_file
+from jaxdepth.training.config import Config
+from jaxdepth.training.infer import write_prediction
+
+
+def _has_previous(ds: KITTIRawDataset, line) -> bool:
+    return line.frame_index >= 1 and os.path.isfile(ds.image_path(line, -1))
+
+
+def predict_split_multiframe(method, variables, cfg: Config, data_path: str, split_file: str,
+                             batch_size: int = 4, img_ext: str = "", progress: bool = True):
+    """Scaled disparity (H, W) at the training size for every line of a split, and a record.
+
+    Returns (disps, info): disps in split order; info = {'multi_frame': n, 'single_frame': m,
+    'fallback_lines': [split lines predicted by the teacher]}.
+    """
+    from tqdm.auto import tqdm
+
+    lines, _ = read_split_file(split_file)
+    common = dict(height=cfg.data.height, width=cfg.data.width, img_ext=img_ext or None,
+                  is_train=False)
+    probe = KITTIRawDataset(data_path, split_lines=lines, frame_ids=(0,), check_files=False,
+                            **common)
+    pair_idx = [i for i, ln in enumerate(lines) if _has_previous(probe, ln)]
+    single_idx = [i for i in range(len(lines)) if i not in set(pair_idx)]
+    disps: List = [None] * len(lines)
+    for idx, frame_ids in ((pair_idx, (0, -1)), (single_idx, (0,))):
+        if not idx:
+            continue
+        ds = KITTIRawDataset(data_path, split_lines=[lines[i] for i in idx], frame_ids=frame_ids,
+                             **common)
+        loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
+        out = []
+        desc = "predict (2 frames)" if len(frame_ids) == 2 else "predict (1 frame)"
+        for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc=desc,
+                          unit="batch"):
+            if len(frame_ids) == 2:
+                pred = method.predict_multi(variables, batch.images[:, 0], batch.images[:, 1],
+                                            batch.K)
+            else:
+                pred = method.predict(variables, batch.images[:, 0])
+            out.extend(pred["disp"][..., 0])
+        for i, d in zip(idx, out):
+            disps[i] = d
+    info = {"multi_frame": len(pair_idx), "single_frame": len(single_idx),
+            "fallback_lines": [str(lines[i]) for i in single_idx]}
+    return disps, info
+
+
+def describe(info: dict) -> str:
+    """One line for the evaluation table."""
+    return (f"multi-frame: {info['multi_frame']} images with their previous frame, "
+            f"{info['single_frame']} at a sequence start predicted by the single-frame teacher")
+
+
+def _resize(rgb, width, height):
+    x = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    return (x.astype(np.float32) / 255.0)[None]
+
+
+def infer_sequence(paths: List[str], method, variables, cfg: Config, output_dir: str,
+                   intrinsics=None, progress: bool = True) -> List[str]:
+    """Depth for consecutive frames (a video folder, or a (previous, target) pair): frame i
+    uses frame i - 1 as its lookup; the first frame gets the single-frame teacher.
+
+    intrinsics: normalised (fx, fy, cx, cy) as Monodepth2's KITTI K (the default), i.e.
+    multiplied by the image width / height. Writes `<name>_disp.png` and `<name>_depth.npy`
+    per frame at its own size, as `infer.infer`. Returns the written paths.
+    """
+    from tqdm.auto import tqdm
+
+    w, h = cfg.data.width, cfg.data.height
+    fx, fy, cx, cy = intrinsics or (0.58, 1.92, 0.5, 0.5)
+    K = normalised_intrinsics(w, h, fx, fy, cx, cy).astype(np.float32)[None]
+    os.makedirs(output_dir, exist_ok=True)
+    written, prev = [], None
+    for path in tqdm(paths, disable=not progress, desc="infer", unit="frame"):
+        rgb = io.read_rgb(path)
+        h0, w0 = rgb.shape[:2]
+        x = _resize(rgb, w, h)
+        if prev is None:
+            disp = method.predict(variables, x)["disp"]
+        else:
+            disp = method.predict_multi(variables, x, prev, K)["disp"]
+        prev = x
+        written += write_prediction(path, disp, (h0, w0), output_dir)
+    return written
