@@ -59,4 +59,9 @@ def test_two_processes_match_one(tmp_path):
                                     env=env, cwd=REPO, timeout=900).stdout)
     assert [m["procs"] for m in multi] == [2, 2] and multi[0]["devices"] == 2
     assert multi[0]["losses"] == multi[1]["losses"]
-    np.testing.assert_allclose(multi[0]["losses"], single["losses"], rtol=2e-5)
+    # Step 1 sees the same parameters: the loss over the two halves equals the one-process
+    # loss (a process training on its half alone would be off by far more). Later steps start
+    # from parameters that differ by float32 reduction order in the all-reduced gradients,
+    # which Adam's normalisation and BatchNorm amplify (measured: 1.8e-4 relative at step 3).
+    np.testing.assert_allclose(multi[0]["losses"][0], single["losses"][0], rtol=2e-5)
+    np.testing.assert_allclose(multi[0]["losses"], single["losses"], rtol=1e-3)
