@@ -64,6 +64,21 @@ class PoseNet(nn.Module):
         return axisangle[:, 0], translation[:, 0]
 
 
+def source_frame_poses(pose_net, images_aug, frame_ids, train):
+    """Monodepth2's pose path: one pose-net call per source, temporally ordered pair.
+    images_aug (B, F, H, W, 3) -> (axisangle (B, F-1, 3), translation (B, F-1, 3))."""
+    target = images_aug[:, 0]
+    axisangles, translations = [], []
+    for j, fid in enumerate(frame_ids[1:], start=1):
+        src = images_aug[:, j]
+        pair = (src, target) if fid < 0 else (target, src)
+        a, t = pose_net(jnp.concatenate(pair, axis=-1), train=train)
+        axisangles.append(a)
+        translations.append(t)
+    return jnp.stack(axisangles, 1), jnp.stack(translations, 1)
+
+
+
 class Monodepth2Net(nn.Module):
     """Depth of frame 0 and the poses of frame_ids[1:] relative to it.
 
@@ -87,14 +102,8 @@ class Monodepth2Net(nn.Module):
         disps = self.depth(target, train=train)
         if not self.pose_net:
             return DepthPoseOutputs(tuple(disps), None, None)
-        axisangles, translations = [], []
-        for j, fid in enumerate(self.frame_ids[1:], start=1):
-            src = images_aug[:, j]
-            pair = (src, target) if fid < 0 else (target, src)
-            a, t = self.pose(jnp.concatenate(pair, axis=-1), train=train)
-            axisangles.append(a)
-            translations.append(t)
-        return DepthPoseOutputs(tuple(disps), jnp.stack(axisangles, 1), jnp.stack(translations, 1))
+        axisangle, translation = source_frame_poses(self.pose, images_aug, self.frame_ids, train)
+        return DepthPoseOutputs(tuple(disps), axisangle, translation)
 
     def predict_depth(self, image, train: bool = False):
         """(B, H, W, 3) -> tuple over scales of sigmoid disparity (the pose net is not run)."""

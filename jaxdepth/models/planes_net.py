@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxdepth import planes
 from jaxdepth.geometry import invert_K
-from jaxdepth.models.monodepth2_net import DepthNet, PoseNet
+from jaxdepth.models.monodepth2_net import DepthNet, PoseNet, source_frame_poses
 from jaxdepth.objectives.planes import PlanesOutputs
 
 INPUT_CHANNELS = (3, 4, 6)
@@ -74,14 +74,8 @@ class PlanesNet(nn.Module):
         images_aug = batch.images_aug
         target = images_aug[:, 0]
         disps, coeffs = self.predict_depth(target, batch.K, batch.superpixels, train=train)
-        axisangles, translations = [], []
-        for j, fid in enumerate(self.frame_ids[1:], start=1):
-            src = images_aug[:, j]
-            pair = (src, target) if fid < 0 else (target, src)
-            a, t = self.pose(jnp.concatenate(pair, axis=-1), train=train)
-            axisangles.append(a)
-            translations.append(t)
-        return PlanesOutputs(disps, coeffs, jnp.stack(axisangles, 1), jnp.stack(translations, 1))
+        axisangle, translation = source_frame_poses(self.pose, images_aug, self.frame_ids, train)
+        return PlanesOutputs(disps, coeffs, axisangle, translation)
 
     def predict_depth(self, image, K, superpixels=None, train: bool = False):
         """image (B, H, W, 3), K (B, 3, 3) of that image, superpixels (B, H, W) ->

@@ -32,25 +32,12 @@ import jax
 import jax.numpy as jnp
 
 from jaxdepth.models.depth_decoder import DepthDecoder
-from jaxdepth.models.monodepth2_net import DepthNet, PoseNet, encoder_channels
+from jaxdepth.models.monodepth2_net import (DepthNet, PoseNet, encoder_channels,
+                                            source_frame_poses)
 from jaxdepth.models.resnet import ResnetEncoder
 from jaxdepth.objectives.monodepth2 import DepthPoseOutputs
 from jaxdepth.objectives.self_teaching import SelfTeachingOutputs
 from jaxdepth.objectives.vdn import VDNOutputs, clip_scale
-
-
-def source_frame_poses(pose_net, images_aug, frame_ids, train):
-    """Monodepth2's pose path: one pose-net call per source, temporally ordered pair.
-    images_aug (B, F, H, W, 3) -> (axisangle (B, F-1, 3), translation (B, F-1, 3))."""
-    target = images_aug[:, 0]
-    axisangles, translations = [], []
-    for j, fid in enumerate(frame_ids[1:], start=1):
-        src = images_aug[:, j]
-        pair = (src, target) if fid < 0 else (target, src)
-        a, t = pose_net(jnp.concatenate(pair, axis=-1), train=train)
-        axisangles.append(a)
-        translations.append(t)
-    return jnp.stack(axisangles, 1), jnp.stack(translations, 1)
 
 
 def flat_colour_init(key, shape, dtype=jnp.float32):

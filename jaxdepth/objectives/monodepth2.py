@@ -128,12 +128,16 @@ def monodepth2_loss(outputs: DepthPoseOutputs, batch, key, *, frame_ids, scales,
         photo_terms.append(photo)
         smooth_terms.append(smooth)
         mask_fracs.append(jnp.mean(mask))
-    loss = total / len(scales)
-    aux = {"photometric": jnp.mean(jnp.stack(photo_terms)),
-           "smoothness": jnp.mean(jnp.stack(smooth_terms)),
-           "automask_fraction": mask_fracs[0],
-           "translation_norm": translation_norm(T)}
-    return loss, aux
+    return total / len(scales), scale_summary(photo_terms, smooth_terms, mask_fracs, T)
+
+
+def scale_summary(photo_terms, smooth_terms, mask_fracs, T) -> dict:
+    """The logged scalars of a multi-scale photometric loss: per-scale photometric and
+    smoothness terms averaged, the scale-0 automask fraction, the mean translation length."""
+    return {"photometric": jnp.mean(jnp.stack(photo_terms)),
+            "smoothness": jnp.mean(jnp.stack(smooth_terms)),
+            "automask_fraction": mask_fracs[0],
+            "translation_norm": translation_norm(T)}
 
 
 def translation_norm(T):

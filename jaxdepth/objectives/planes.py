@@ -124,10 +124,7 @@ def planes_loss(outputs: PlanesOutputs, batch, key, *, frame_ids, scales, smooth
         smooth_terms.append(smooth)
         mask_fracs.append(jnp.mean(mask))
     loss = total / len(scales)
-    aux = {"photometric": jnp.mean(jnp.stack(photo_terms)),
-           "smoothness": jnp.mean(jnp.stack(smooth_terms)),
-           "automask_fraction": mask_fracs[0],
-           "translation_norm": jnp.mean(jnp.linalg.norm(outputs.translation, axis=-1))}
+    aux = md2.scale_summary(photo_terms, smooth_terms, mask_fracs, T)
     if normal_terms:
         aux["normal_loss"] = jnp.mean(jnp.stack(normal_terms))
     if outputs.coeffs:
