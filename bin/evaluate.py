@@ -35,6 +35,9 @@ flags.DEFINE_integer("num_test_samples", 0, "VDN: posterior samples for the dept
 flags.DEFINE_bool("materials", False, "with --uncertainty on synthetic data: uncertainty on "
                   "textureless vs textured materials (also <output>_materials.json)")
 flags.DEFINE_bool("multiframe", False, "ManyDepth: + previous frame (first frames: 1 frame)")
+flags.DEFINE_bool("moving_objects", False, "synthetic data: errors on moving-object pixels vs "
+                  "the static scene, and on frames with / without moving objects "
+                  "(also <output>_moving.json)")
 FLAGS = flags.FLAGS
 
 
@@ -61,7 +64,7 @@ def main(argv):
             img_ext=FLAGS.img_ext, uncertainty=FLAGS.uncertainty, plot_dir=plot_dir,
             plot_prefix=os.path.basename(stem) + "_sparsification" if stem else "sparsification",
             num_test_samples=FLAGS.num_test_samples, materials=FLAGS.materials,
-            multiframe=FLAGS.multiframe)
+            multiframe=FLAGS.multiframe, moving_objects=FLAGS.moving_objects)
     except (FileNotFoundError, ValueError) as e:
         sys.exit(f"evaluate.py: {e}")
     print(res["table"])
@@ -69,6 +72,9 @@ def main(argv):
         with open(FLAGS.output, "w") as f:
             json.dump({k: {m: float(v) for m, v in r.items()} for k, r in res["rows"].items()},
                       f, indent=2)
+        if res["moving"]:
+            with open(stem + "_moving.json", "w") as f:
+                json.dump(res["moving"], f, indent=2)
         if res["materials"]:
             with open(stem + "_materials.json", "w") as f:
                 json.dump(res["materials"], f, indent=2)

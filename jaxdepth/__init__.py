@@ -19,6 +19,9 @@ _EXPORTS = {
     # level: use `jaxdepth.truncnorm.sample`; only the VDN-specific mode is flat.
     "truncnorm": ("depth_mode",),
     "priors": ("fixed_prior", "fixed_prior_log_prob", "vamp_prior_log_prob", "kl_monte_carlo"),
+    "planes": ("plane_to_disparity", "plane_to_depth", "bounded_planes", "segment_mean",
+               "normal_loss", "superpixel_mask_binary", "superpixel_mask_continuous",
+               "superpixel_smoothness"),
 }
 _OWNER = {name: module for module, names in _EXPORTS.items() for name in names}
 

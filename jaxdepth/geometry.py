@@ -6,6 +6,8 @@ source camera. Every function is pure jnp and works under `jit`, `vmap` and `gra
 """
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -25,6 +27,14 @@ def disp_to_depth(sigmoid_disp, min_depth=0.1, max_depth=100.0):
     max_disp = 1.0 / min_depth
     disp = min_disp + (max_disp - min_disp) * sigmoid_disp
     return disp, 1.0 / disp
+
+
+def depth_to_logit(depth, min_depth=0.1, max_depth=100.0):
+    """The inverse of `disp_to_depth` before its sigmoid: the logit whose sigmoid maps to
+    `depth` (min_depth < depth < max_depth), e.g. a disparity head's initial bias."""
+    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+    sig = (1.0 / depth - min_disp) / (max_disp - min_disp)
+    return math.log(sig) - math.log1p(-sig)
 
 
 def _skew(v):

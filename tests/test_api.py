@@ -3,7 +3,7 @@ import subprocess
 import sys
 
 import jaxdepth
-from jaxdepth import geometry, metrics, photometric, priors, sparsification, truncnorm
+from jaxdepth import geometry, metrics, photometric, planes, priors, sparsification, truncnorm
 
 EXPECTED = {
     geometry: ["backproject", "bilinear_sample", "disp_to_depth", "invert_K", "pixel_grid",
@@ -14,6 +14,9 @@ EXPECTED = {
               "median_scale", "valid_depth_mask"],
     truncnorm: ["depth_mode"],
     priors: ["fixed_prior", "fixed_prior_log_prob", "kl_monte_carlo", "vamp_prior_log_prob"],
+    planes: ["bounded_planes", "normal_loss", "plane_to_depth", "plane_to_disparity",
+             "segment_mean", "superpixel_mask_binary", "superpixel_mask_continuous",
+             "superpixel_smoothness"],
 }
 
 

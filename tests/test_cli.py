@@ -83,10 +83,11 @@ def test_killed_run_resumes_then_evaluate_and_infer(data_root, tmp_path):
     res = run(["bin/evaluate.py", f"--checkpoint={run_dir}", f"--data_path={data_root}",
                f"--split_file={test_split}", "--scaling=both", "--baselines",
                f"--train_split_file={data_root / 'splits' / 'train_files.txt'}",
-               f"--output={tmp_path / 'eval.json'}"])
+               f"--output={tmp_path / 'eval.json'}", "--moving_objects"])
     assert res.returncode == 0, res.stderr[-3000:]
     for row in ("model (median scaling)", "model (none scaling)", "constant depth (median)",
-                "mean training depth (median)"):
+                "mean training depth (median)", "moving objects", "static scene",
+                "frames with moving objects (median)"):
         assert row in res.stdout
     import json
 

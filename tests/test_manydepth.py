@@ -286,10 +286,12 @@ def trained(tmp_path_factory):
     opt, _ = method.make_optimizer(cfg, steps_per_epoch=1)
     batch = S.put_batch(_tiny_batch())
     state = S.init_state(method.model, opt, jax.random.key(0), batch)
-    step_fn = S.make_train_step(method.model, method.objective, opt)
+    phases = method.train_phases(steps_per_epoch=1)
+    assert [first for first, _, _ in phases] == [0, 1]
+    fns = [S.make_train_step(model, objective, opt) for _, model, objective in phases]
     states, metrics = [jax.device_get(state)], []
-    for _ in range(3):
-        state, met = step_fn(state, batch, jax.random.key(1))
+    for k in range(3):
+        state, met = fns[min(k, 1)](state, batch, jax.random.key(1))
         states.append(jax.device_get(state))
         metrics.append(jax.device_get(met))
     return dict(cfg=cfg, method=method, opt=opt, batch=batch, states=states, metrics=metrics)
@@ -313,6 +315,14 @@ def test_train_step_is_finite_and_freeze_stops_teacher_and_pose(trained):
             assert not _changed(p[k][group], p[k + 1][group]), (group, k)
         for group in ("multi_encoder", "multi_decoder"):
             assert _changed(p[k][group], p[k + 1][group]), (group, k)
+    # BatchNorm: the frozen phase runs teacher and pose in eval mode (running statistics
+    # stay), the multi-frame encoder keeps updating its own
+    bn = [s["batch_stats"] for s in states]
+    for group in ("depth", "pose"):
+        assert _changed(bn[0][group], bn[1][group]), group
+        assert not _changed(bn[1][group], bn[2][group]) and not _changed(bn[2][group],
+                                                                          bn[3][group]), group
+    assert _changed(bn[2]["multi_encoder"], bn[3]["multi_encoder"])
     bins = [(float(s["batch_stats"]["min_depth_bin"]), float(s["batch_stats"]["max_depth_bin"]))
             for s in states]
     assert bins[0] == (float(np.float32(0.1)), 10.0) and bins[1] != bins[0]

@@ -193,3 +193,35 @@ def test_encoder_decoder_gradients_finite():
     leaves = jax.tree_util.tree_leaves(grads)
     assert all(bool(jnp.isfinite(g).all()) for g in leaves)
     assert float(jnp.abs(grads[0]["conv1"]["kernel"]).max()) > 0
+
+
+def test_init_depth_sets_the_disparity_heads_bias():
+    """--init_depth: every disparity head's bias is the logit of that depth (the inverse of
+    disp_to_depth), so a fresh network predicts about that depth; the default keeps
+    Monodepth2's initialisation (torch's uniform bias, depth near 2 min_depth)."""
+    from jaxdepth import geometry
+    from jaxdepth.training import methods
+    from jaxdepth.training.config import Config, ConfigError, replace, validate
+
+    logit = geometry.depth_to_logit(12.0, 0.1, 100.0)
+    _, depth = geometry.disp_to_depth(jax.nn.sigmoid(jnp.float32(logit)), 0.1, 100.0)
+    assert float(depth) == pytest.approx(12.0, rel=1e-5)
+    x = jnp.asarray(np.random.default_rng(0).random((1, 64, 96, 3)), jnp.float32)
+    medians = {}
+    for init in (0.0, 12.0):
+        cfg = validate(replace(Config(), data=dict(height=64, width=96),
+                               model=dict(init_depth=init, pose_num_layers=0)))
+        net = methods.get(cfg).model
+        v = net.init(jax.random.key(0), x, method="predict_depth")
+        heads = [v["params"]["depth"]["decoder"][f"head_{s}"]["bias"] for s in range(4)]
+        if init:
+            np.testing.assert_allclose(np.concatenate(heads), logit, rtol=1e-6)
+        sig = net.apply(v, x, method="predict_depth")[0]
+        medians[init] = float(np.median(geometry.disp_to_depth(sig, 0.1, 100.0)[1]))
+    assert medians[0.0] < 0.5                        # Monodepth2: about 0.2 m
+    assert 4.0 < medians[12.0] < 36.0                # the head's random weights spread it
+    for bad, msg in ((dict(model=dict(init_depth=200.0)), "--init_depth=200.0"),
+                     (dict(model=dict(init_depth=5.0), loss=dict(method="vdn")),
+                      "--init_depth=5.0: only")):
+        with pytest.raises(ConfigError, match=msg):
+            validate(replace(Config(), **bad))

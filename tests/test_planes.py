@@ -482,3 +482,19 @@ def test_planes_method_trains_and_predicts_consistent_planes(tmp_path):
     # up to the float32 rounding of n^T r, ~1e-7 |n| |r| (random weights give large tilts)
     tol = 1e-6 * (1.0 + np.abs(out["coeffs"]).max())
     np.testing.assert_allclose(np.asarray(back), out["disp"], rtol=1e-5, atol=tol)
+    # evaluation (predict_split) feeds the loader's K and superpixels too, never the
+    # recompute-at-prediction-size fallback
+    from jaxdepth.training.evaluate import predict_split
+
+    seen, real = [], method.predict
+
+    def spy(v, images, K=None, superpixels=None):
+        seen.append(K is not None and superpixels is not None)
+        return real(v, images, K, superpixels)
+
+    method.predict = spy
+    test_split = root / "splits" / "test_files.txt"
+    disps = predict_split(method, method.variables(state), cfg, str(root), str(test_split),
+                          batch_size=2, img_ext=".png", progress=False)
+    assert len(disps) == len(test_split.read_text().split()) // 3 and seen and all(seen)
+    assert not getattr(method, "_warned", False)

@@ -71,3 +71,4 @@ def test_config_pose_num_layers():
     validate(replace(cfg, model=dict(pose_num_layers=0)))
     with pytest.raises(ConfigError, match="--pose_num_layers=17"):
         validate(replace(cfg, model=dict(pose_num_layers=17)))
+

@@ -250,14 +250,74 @@ def test_config_checks_name_the_flag():
         base, scale=cfg_lib.ScaleConfig(velocity_weight=0.1, gps_weight=1.0)))
     assert ok.scale.gps_weight == 1.0
     bad = [(dict(velocity_weight=-0.1), "--velocity_weight=-0.1"),
-           (dict(gps_weight=1.0, gps_weight_schedule="linear"), "--gps_weight_schedule=linear"),
-           (dict(gps_weight=1.0, gps_weight_schedule="g2s_epoch"), "--gps_weight_schedule")]
+           (dict(gps_weight=1.0, gps_weight_schedule="linear"), "--gps_weight_schedule=linear")]
     for fields, msg in bad:
         with pytest.raises(cfg_lib.ConfigError, match=msg):
             cfg_lib.validate(dataclasses.replace(base, scale=cfg_lib.ScaleConfig(**fields)))
     odom = cfg_lib.replace(base, data=dict(dataset="kitti_odom"))
     with pytest.raises(cfg_lib.ConfigError, match="--gps_weight=1.0: KITTI odometry has no GPS"):
         cfg_lib.validate(dataclasses.replace(odom, scale=cfg_lib.ScaleConfig(gps_weight=1.0)))
+
+
+def test_train_step_passes_the_epoch_to_an_epoch_dependent_objective():
+    """make_train_step gives a `needs_epoch` objective step // steps_per_epoch, traced (one
+    compiled step across epochs), and refuses to build without steps_per_epoch."""
+    import flax.linen as nn
+    import optax
+
+    from jaxdepth.training import step as step_lib
+
+    class One(nn.Module):
+        @nn.compact
+        def __call__(self, batch, train=False):
+            return self.param("w", nn.initializers.ones, ())
+
+    def objective(w, batch, key, epoch=None):
+        return w ** 2, {"epoch": epoch, "weight": scale.g2s_epoch_weight(epoch, 5)}
+
+    objective.needs_epoch = True
+    model, opt = One(), optax.sgd(0.0)
+    params = model.init(jax.random.key(0), None)["params"]
+    state = {"params": params, "batch_stats": {}, "opt_state": opt.init(params),
+             "step": jnp.int32(0)}
+    fn = step_lib.make_train_step(model, objective, opt, steps_per_epoch=3)
+    seen = []
+    for _ in range(7):
+        state, met = fn(state, None, jax.random.key(1))
+        seen.append((int(met["epoch"]), float(met["weight"])))
+    assert [e for e, _ in seen] == [0, 0, 0, 1, 1, 1, 2]
+    np.testing.assert_allclose([w for _, w in seen], np.exp(np.array([e for e, _ in seen]) - 4.0),
+                               rtol=1e-6)
+    assert fn._cache_size() == 1
+    with pytest.raises(ValueError, match="steps_per_epoch"):
+        step_lib.make_train_step(model, objective, opt)
+
+
+def test_validation_selects_scale_supervised_checkpoints_without_median_scaling(tmp_path):
+    """With a velocity term the best checkpoint is chosen by the unscaled abs_rel: a model that
+    is exact up to a factor 2 scores 0 median-scaled but 0.5 metric."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(2.0, 50.0, (2, 8, 12))
+
+    class Loader:
+        def epoch(self, e):
+            yield SimpleNamespace(depth_gt=gt, images=None)
+
+    results = {}
+    for name, sc in (("plain", {}), ("velocity", dict(velocity_weight=0.1))):
+        cfg = tiny_config(tmp_path, tmp_path / "run", scale=sc)
+        method = methods.get(cfg)
+        method._validation_depth = lambda variables, batch: (batch.depth_gt / 2.0)[..., None]
+        method.variables = staticmethod(lambda state: None)
+        results[name] = method.validate(None, Loader(), cfg)
+    plain, vel = results["plain"], results["velocity"]
+    assert plain["abs_rel"] == pytest.approx(0.0, abs=1e-9) and plain["select"] == plain["abs_rel"]
+    assert "metric_abs_rel" not in plain
+    assert vel["abs_rel"] == pytest.approx(0.0, abs=1e-9)
+    assert vel["metric_abs_rel"] == pytest.approx(0.5) and vel["select"] == vel["metric_abs_rel"]
+    assert vel["scale_ratio"] == pytest.approx(2.0)
 
 
 def test_method_wraps_its_objective_once(tmp_path):

@@ -180,9 +180,14 @@ def test_fixed_prior_is_the_paper_truncated_normal():
 
 
 def test_scale_head_clip():
-    raw = jnp.asarray([-10.0, -0.5, 0.0, 1.0, 10.0])
+    raw = jnp.asarray([-10.0, -0.5, 0.0, 1.0, 10.0, 100.0])
     np.testing.assert_allclose(np.asarray(vdn.clip_scale(raw)),
                                np.clip(np.asarray(raw) + vdn.SCALE_OFFSET, 1e-6, 3.0))
+    from jaxdepth.training.config import Config, replace
+
+    cfg = replace(Config(), vdn=dict(scale_init=0.02, scale_gain=0.05))
+    got = np.asarray(vdn.scale_head(cfg)(raw))
+    np.testing.assert_allclose(got, [1e-6, 1e-6, 0.02, 0.07, 0.52, 3.0], rtol=1e-6)
 
 
 # ---------------------------------------------------------------- one tiny end-to-end run

@@ -18,7 +18,7 @@ Parameter tree (torch names in Monodepth2's `depth.pth`, see `jaxdepth.models.co
 """
 from __future__ import annotations
 
-from typing import Callable, Sequence, Tuple
+from typing import Callable, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -43,11 +43,13 @@ class DepthDecoder(nn.Module):
     num_output_channels: int = 1
     activation: Callable[[jax.Array], jax.Array] = nn.sigmoid
     num_ch_dec: Sequence[int] = (16, 32, 64, 128, 256)
+    head_bias: Optional[float] = None  # constant initial bias of the heads (None: torch's)
 
     @nn.compact
     def __call__(self, features: Sequence[jax.Array]) -> Tuple[jax.Array, ...]:
         _check_features(features, tuple(self.num_ch_enc), tuple(self.scales))
         outputs = {}
+        head_init = None if self.head_bias is None else nn.initializers.constant(self.head_bias)
         x = features[4]
         for i in range(4, -1, -1):
             x = nn.elu(reflect_conv3x3(x, self.num_ch_dec[i], name=f"upconv_{i}_0"))
@@ -56,7 +58,8 @@ class DepthDecoder(nn.Module):
                 x = jnp.concatenate([x, features[i - 1]], axis=-1)
             x = nn.elu(reflect_conv3x3(x, self.num_ch_dec[i], name=f"upconv_{i}_1"))
             if i in self.scales:
-                y = reflect_conv3x3(x, self.num_output_channels, name=f"head_{i}")
+                y = reflect_conv3x3(x, self.num_output_channels, name=f"head_{i}",
+                                    bias_init=head_init)
                 outputs[i] = self.activation(y)
         return tuple(outputs[s] for s in self.scales)
 

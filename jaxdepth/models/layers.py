@@ -33,29 +33,31 @@ def torch_default_bias_init(fan_in: int):
 
 def conv(x: jax.Array, features: int, kernel: int, *, strides: int = 1, padding: int = 0,
          use_bias: bool = True, kernel_init=torch_default_kernel_init,
-         name: Optional[str] = None) -> jax.Array:
+         bias_init=None, name: Optional[str] = None) -> jax.Array:
     """Zero-padded square convolution with torch's padding semantics, inside a compact module.
 
     x: (B, H, W, Cin) -> (B, H', W', features). `padding` is symmetric (torch `padding=p`):
     Flax's 'SAME' pads (0, 1) at stride 2 instead of (1, 1) and would shift every feature
-    map by half a pixel against weights trained in PyTorch.
+    map by half a pixel against weights trained in PyTorch. bias_init None: torch's default.
     """
     fan_in = kernel * kernel * x.shape[-1]
     return nn.Conv(
         features, (kernel, kernel), strides=(strides, strides),
         padding=((padding, padding), (padding, padding)), use_bias=use_bias,
-        kernel_init=kernel_init, bias_init=torch_default_bias_init(fan_in), name=name,
+        kernel_init=kernel_init, bias_init=bias_init or torch_default_bias_init(fan_in),
+        name=name,
     )(x)
 
 
-def reflect_conv3x3(x: jax.Array, features: int, name: Optional[str] = None) -> jax.Array:
+def reflect_conv3x3(x: jax.Array, features: int, name: Optional[str] = None,
+                    bias_init=None) -> jax.Array:
     """3x3 convolution (with bias) on the input reflection-padded by 1 pixel.
 
     x: (B, H, W, Cin) with H, W >= 2 -> (B, H, W, features). Reflection (not zero) padding
     avoids the dark border a zero pad imprints on dense disparity maps.
     """
     x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
-    return conv(x, features, 3, name=name)
+    return conv(x, features, 3, name=name, bias_init=bias_init)
 
 
 def upsample_nearest2x(x: jax.Array) -> jax.Array:

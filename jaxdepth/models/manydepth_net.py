@@ -148,6 +148,7 @@ class ManyDepthNet(nn.Module):
     static_camera_prob: float = 0.25
     missing_frame_prob: float = 0.25
     freeze_step: int = NEVER
+    frozen_eval: bool = False  # teacher and pose BatchNorm in eval mode (the frozen phase)
     seed: int = 0
 
     def setup(self):
@@ -187,10 +188,11 @@ class ManyDepthNet(nn.Module):
         images = batch.images_aug
         target = images[:, 0]
         b = target.shape[0]
-        teacher = self.depth(target, train=train)
+        frozen_train = train and not self.frozen_eval
+        teacher = self.depth(target, train=frozen_train)
         axisangles, translations, mats = [], [], {}
         for j, fid in enumerate(self.frame_ids[1:], start=1):
-            a, t, m = self._pose(target, images[:, j], fid, train)
+            a, t, m = self._pose(target, images[:, j], fid, frozen_train)
             axisangles.append(a)
             translations.append(t)
             mats[j] = m

@@ -8,7 +8,7 @@ updated once per pair in frame order, as in the reference's sequential calls.
 """
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import flax.linen as nn
 import jax.numpy as jnp
@@ -33,6 +33,7 @@ class DepthNet(nn.Module):
     in_channels: int = 3
     num_output_channels: int = 1
     activation: Callable = nn.sigmoid
+    head_bias: Optional[float] = None  # initial bias of the decoder heads (None: torch's)
 
     @nn.compact
     def __call__(self, x, train: bool = False):
@@ -41,7 +42,8 @@ class DepthNet(nn.Module):
         return DepthDecoder(num_ch_enc=encoder_channels(self.num_layers),
                             scales=tuple(self.scales),
                             num_output_channels=self.num_output_channels,
-                            activation=self.activation, name="decoder")(feats)
+                            activation=self.activation, head_bias=self.head_bias,
+                            name="decoder")(feats)
 
 
 class PoseNet(nn.Module):
@@ -90,9 +92,11 @@ class Monodepth2Net(nn.Module):
     pose_num_layers: int = 18
     scales: Sequence[int] = (0, 1, 2, 3)
     pose_net: bool = True
+    head_bias: Optional[float] = None  # initial disparity-head bias (`geometry.depth_to_logit`)
 
     def setup(self):
-        self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales))
+        self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
+                              head_bias=self.head_bias)
         if self.pose_net:
             self.pose = PoseNet(num_layers=self.pose_num_layers)
 

@@ -1,10 +1,10 @@
 """The VDN objective: a truncated-normal disparity posterior trained by its ELBO (VDN Eq. 6).
 
 Network outputs per decoder scale s: the location head's sigmoid disparity mu_s and the scale
-head's sigma_s (a linear output, offset by SCALE_OFFSET, clipped to [1e-6, 3]). Both are
-upsampled (bilinear, as Monodepth2 upsamples its disparity) to the training size, and the
-location is mapped to Monodepth2's scaled disparity, so the posterior of scale s is, per
-full-resolution pixel,
+head's sigma_s (a linear output, `clip_scale`: scale_init + scale_gain * raw, clipped to
+[1e-6, 3]). Both are upsampled (bilinear, as Monodepth2 upsamples its disparity) to the
+training size, and the location is mapped to Monodepth2's scaled disparity, so the posterior
+of scale s is, per full-resolution pixel,
 
     q_s(x) = TN(x; 1/max_depth + (1/min_depth - 1/max_depth) mu_s, sigma_s;
                 1/max_depth, 1/min_depth)                                    (VDN Eq. 7)
@@ -76,20 +76,29 @@ class VDNOutputs(NamedTuple):
 
 
 SCALE_MIN, SCALE_MAX = 1e-6, 3.0   # VDN's clip of the scale head (paper §4.1)
-# Constant added to the scale head's linear output. The freshly initialised head outputs
-# values of about +-0.3 around 0, so without it half of all pixels (and of the pseudo-image
-# pixels) would start at the 1e-6 floor, where the clip has no gradient and the VampPrior is
-# a mixture of needles: log p(x) ~ -(x - mu_k)^2 / 2e-12, a KL of ~1e10 nats per pixel
-# (measured on the tiny synthetic set) that swamps the photometric term. With the offset,
-# training starts from broad posteriors (sigma ~ 0.5 in scaled disparity) and narrows them.
+# The scale head is linear, scale = clip(init + gain * raw). The freshly initialised head
+# outputs raw values of about +-0.3 around 0. Without an offset half of all pixels (and of the
+# pseudo-image pixels) would start at the 1e-6 floor, where the clip has no gradient and the
+# VampPrior is a mixture of needles: log p(x) ~ -(x - mu_k)^2 / 2e-12, a KL of ~1e10 nats per
+# pixel (measured on the tiny synthetic set) that swamps the photometric term.
+# An offset of 0.5 with gain 1 (SCALE_OFFSET) avoids that but starts far too broad: scene
+# disparities are mostly 0.01-0.5, so sigma 0.5 makes the truncated normal almost independent
+# of its location (no photometric gradient reaches mu) and on the synthetic driving data the
+# posterior never narrowed (mean sigma 2.2-2.6 after 500 steps, the fixed prior's 2.0).
+# The configs therefore start at sigma = 0.02 +- 0.015 (--scale_init 0.02, --scale_gain 0.05).
 SCALE_OFFSET = 0.5
 
 
-def clip_scale(raw):
-    """VDN scale head: linear output (+ SCALE_OFFSET) clipped to [1e-6, 3]. Below 1e-6 the
+def clip_scale(raw, init=SCALE_OFFSET, gain=1.0):
+    """VDN scale head: linear output init + gain * raw clipped to [1e-6, 3]. Below 1e-6 the
     posterior is a delta whose log density (-log sigma) and its gradients blow up; above 3
     the truncated normal on [1 / max_depth, 1 / min_depth] is already nearly uniform."""
-    return jnp.clip(raw + SCALE_OFFSET, SCALE_MIN, SCALE_MAX)
+    return jnp.clip(init + gain * raw, SCALE_MIN, SCALE_MAX)
+
+
+def scale_head(cfg):
+    """The configured scale activation (--scale_init, --scale_gain)."""
+    return functools.partial(clip_scale, init=cfg.vdn.scale_init, gain=cfg.vdn.scale_gain)
 
 
 def disparity_bounds(min_depth, max_depth):

@@ -46,6 +46,7 @@ class ModelConfig:
     min_depth: float = 0.1
     max_depth: float = 100.0
     pose_source: str = "net"           # net (pose network) | gt (batch.poses_gt, no pose network)
+    init_depth: float = 0.0            # > 0: disparity heads start at this depth (monodepth2)
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,8 @@ class VDNConfig:
     num_pseudo_inputs: int = 20        # VampPrior pseudo-images (K)
     kl_weight: float = 1e-2            # KL weight; both terms are per-pixel means
     sample_batch: int = 0              # samples per lax.map chunk (0 = one vmap over all S)
+    scale_init: float = 0.02           # posterior scale at initialisation (scaled disparity)
+    scale_gain: float = 0.05           # scale = clip(scale_init + scale_gain * linear head)
     num_bins: int = 128                # discrete-disparity bins
     teacher_checkpoint: str = ""       # self-teaching: trained Monodepth2 run
 
@@ -236,6 +239,11 @@ def _validate_poses(cfg: Config):
     if d.dataset in SCANNET_DATASETS and cfg.run.evaluate_after:
         raise ConfigError(f"--evaluate_after: the Eigen-protocol table needs KITTI-layout data, "
                           f"not --dataset={d.dataset} (use bin/reconstruct.py)")
+    if m.init_depth and cfg.loss.method != "monodepth2":
+        raise ConfigError(f"--init_depth={m.init_depth}: only for --method=monodepth2")
+    if m.init_depth and not m.min_depth < m.init_depth < m.max_depth:
+        raise ConfigError(f"--init_depth={m.init_depth}: must lie inside (--min_depth, "
+                          f"--max_depth) = ({m.min_depth}, {m.max_depth})")
     if m.pose_source not in ("net", "gt"):
         raise ConfigError(f"--pose_source={m.pose_source}: net (pose network) or gt "
                           "(ground-truth poses of the dataset)")
@@ -289,6 +297,11 @@ def _validate_vdn(cfg: Config):
         raise ConfigError(f"--kl_weight={v.kl_weight}: must be >= 0")
     if v.sample_batch < 0:
         raise ConfigError(f"--sample_batch={v.sample_batch}: must be >= 0 (0 = all samples)")
+    if not 1e-6 <= v.scale_init <= 3.0:
+        raise ConfigError(f"--scale_init={v.scale_init}: must be inside the scale clip "
+                          "[1e-6, 3]")
+    if v.scale_gain <= 0:
+        raise ConfigError(f"--scale_gain={v.scale_gain}: must be positive")
     if v.num_bins < 2:
         raise ConfigError(f"--num_bins={v.num_bins}: must be >= 2")
     if cfg.loss.method == "self_teaching" and not v.teacher_checkpoint:
@@ -306,11 +319,6 @@ def _validate_scale(cfg: Config):
     if s.gps_weight > 0 and cfg.data.dataset == "kitti_odom":
         raise ConfigError(f"--gps_weight={s.gps_weight}: KITTI odometry has no GPS (use "
                           "--velocity_weight, whose speed comes from the odometry poses)")
-    if s.gps_weight > 0 and s.gps_weight_schedule == "g2s_epoch":
-        # The objective takes the epoch as an argument; the train step does not pass one yet.
-        raise ConfigError("--gps_weight_schedule=g2s_epoch: not available in training yet "
-                          "(the train step does not pass the epoch to the objective); use "
-                          "constant")
 
 
 def _validate_multiframe(cfg: Config):

@@ -50,12 +50,12 @@ def predict_split(method, variables, cfg: Config, data_path: str, split_file: st
 
     ds = KITTIRawDataset(data_path, split_file=split_file, height=cfg.data.height,
                          width=cfg.data.width, frame_ids=(0,), img_ext=img_ext or None,
-                         is_train=False)
+                         is_train=False, **method.loader_options())
     loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
     disps = []
     for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="predict",
                       unit="batch"):
-        disps.extend(method.predict(variables, batch.images[:, 0])["disp"][..., 0])
+        disps.extend(method.predict_batch(variables, batch)["disp"][..., 0])
     return disps
 
 
@@ -122,7 +122,7 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
                         gt_file="", scaling="median", baselines=False, train_split_file="",
                         batch_size=4, img_ext="", progress=True, uncertainty=False,
                         plot_dir="", plot_prefix="sparsification", num_test_samples=0,
-                        materials=False, multiframe=False) -> Dict:
+                        materials=False, multiframe=False, moving_objects=False) -> Dict:
     """Evaluates a checkpoint on a split; returns {'rows': {name: metrics}, 'table': str}.
 
     uncertainty: also AUSE / AURG (abs_rel, rmse, a1) of the method's 'uncertainty' map in
@@ -132,7 +132,9 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
     textureless vs textured materials ('materials', `uncertainty_by_material`);
     num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN);
     multiframe: predict with the previous frame as well (multi-frame methods; frames at a
-    sequence start fall back to the single-frame network, counted under 'multiframe').
+    sequence start fall back to the single-frame network, counted under 'multiframe');
+    moving_objects (synthetic data): errors on moving-object pixels vs the static scene and
+    the rows of frames with / without moving objects ('moving', `evaluate_moving`).
     """
     if materials and not uncertainty:
         raise ValueError("--materials compares uncertainties: give --uncertainty too")
@@ -197,6 +199,22 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
         table += "\n" + evu.format_uncertainty_table(rows)
         if plot_dir:
             plots = evu.write_sparsification_plots(spars, plot_dir, plot_prefix)
+    moving = {}
+    if moving_objects:
+        from jaxdepth.training import evaluate_moving as evm
+
+        mats, dense = evm.load_materials(data_path, split_file, cfg.data.height,
+                                         cfg.data.width, img_ext)
+        pixel_split = evm.moving_pixel_errors(disps, mats, dense)
+        frame_rows = {}
+        for name, sel in zip(("frames with moving objects", "frames without"),
+                             evm.frames_with_moving_objects(mats, dense)):
+            idx = np.flatnonzero(sel)
+            frame_rows[f"{name} ({scalings[0]})"] = evaluate_predictions(
+                [gts[i] for i in idx], [preds[i] for i in idx], crop,
+                scalings[0]) if len(idx) else {}
+        moving = {"pixels": pixel_split, "frames": frame_rows}
+        table += "\n" + evm.format_moving_table(pixel_split, frame_rows)
     by_material = evu.uncertainty_by_material(maps) if uncertainty and materials else {}
     if by_material:
         table += "\n" + evu.format_material_table(by_material)
@@ -204,7 +222,7 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
              if k.startswith("scale_ratio")}
     return {"rows": rows, "table": table, "scale_ratio": extra, "num_images": len(gts),
             "sparsification": spars, "plots": plots, "materials": by_material,
-            "multiframe": mf_info}
+            "multiframe": mf_info, "moving": moving}
 
 
 def evaluate_after_training(cfg: Config) -> Dict:

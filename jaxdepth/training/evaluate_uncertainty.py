@@ -40,12 +40,12 @@ def predict_maps(method, variables, cfg, data_path: str, split_file: str,
     ds = KITTIRawDataset(data_path, split_file=split_file, height=cfg.data.height,
                          width=cfg.data.width, frame_ids=(0,), img_ext=img_ext or None,
                          is_train=False, load_material=load_material,
-                         load_depth_gt=load_depth_gt)
+                         load_depth_gt=load_depth_gt, **method.loader_options())
     loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
     out: Dict[str, list] = {}
     for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="predict",
                       unit="batch"):
-        pred = method.predict(variables, batch.images[:, 0])
+        pred = method.predict_batch(variables, batch)
         missing = [k for k in required if k not in pred]
         if missing:
             raise ValueError(f"--method={cfg.loss.method} predicts no {', '.join(missing)} "

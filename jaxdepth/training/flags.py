@@ -44,6 +44,9 @@ _HELP = {
     "max_depth": "maximum depth of the disparity range (m)",
     "pose_source": "net: poses from the pose network | gt: the dataset's ground-truth poses "
                    "(ScanNet protocol; KITTI from oxts), no pose network is built",
+    "init_depth": "monodepth2: initialise the disparity heads' bias so that a fresh network "
+                  "predicts about this depth (metres; 0 = Monodepth2's initialisation, where "
+                  "the sigmoid starts at 0.5, i.e. about 2 min_depth)",
     "method": "training objective: monodepth2",
     "ssim_alpha": "SSIM weight in the photometric error (0 = L1 only)",
     "disparity_smoothness": "edge-aware smoothness weight",
@@ -91,6 +94,10 @@ _HELP = {
                  "pixels, so 1 is the exact ELBO of the likelihood exp(-sum of errors)",
     "sample_batch": "VDN: posterior samples per rematerialised lax.map chunk (0 = one vmap "
                     "over all samples; smaller values trade time for memory)",
+    "scale_init": "VDN: posterior scale (scaled-disparity units) the scale head starts from",
+    "scale_gain": "VDN: scale = clip(scale_init + scale_gain * linear head output, 1e-6, 3); "
+                  "the head's initial output is about +-0.3, so the initial scale spreads by "
+                  "+-0.3 scale_gain",
     "num_bins": "discrete: number of disparity bins",
     "teacher_checkpoint": "self_teaching: run directory of the trained Monodepth2 teacher",
     # plane fitting (--method planes)

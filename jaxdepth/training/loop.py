@@ -6,6 +6,7 @@ the last good checkpoint, logs scalars and pictures to tensorboard, validates ev
 """
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -94,13 +95,11 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                                     sample, mesh)
         state = method.load_pretrained(state, cfg)
 
-    step_fn = step_lib.make_train_step(method.model, method.objective, optimizer, mesh)
-    # Steps before `warmup_steps` use the objective without the automask (compiled on first use).
-    warmup_steps, warmup_fn = 0, None
-    if method.warmup_objective is not None:
-        warmup_steps = cfg.loss.automask_warmup_epochs * steps_per_epoch
-        warmup_fn = step_lib.make_train_step(method.model, method.warmup_objective, optimizer,
-                                             mesh)
+    # One compiled step per training phase (automask warm-up, frozen teacher, ...).
+    phases = method.train_phases(steps_per_epoch)
+    phase_fns = [step_lib.make_train_step(model, objective, optimizer, mesh, steps_per_epoch)
+                 for _, model, objective in phases]
+    phase_starts = [first for first, _, _ in phases]
     key = jax.random.key(cfg.run.seed + 1)
 
     def meta(step, epoch, metrics=None):
@@ -117,7 +116,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
             for batch in train_loader.epoch(epoch, start=first):
                 if step >= total_steps:
                     break
-                fn = warmup_fn if step < warmup_steps else step_fn
+                fn = phase_fns[bisect.bisect_right(phase_starts, step) - 1]
                 state, metrics = fn(state, step_lib.put_batch(batch, mesh), key)
                 metrics = jax.device_get(metrics)
                 step += 1
@@ -150,7 +149,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                     checkpointer.save(step, state, meta(step, epoch, {**metrics, **val}))
                     checkpointer.save_if_best(step, inference_variables(state),
                                               meta(step, epoch, val),
-                                              val.get("abs_rel", val.get("loss", np.inf)))
+                                              val.get("select", val.get("loss", np.inf)))
                 elif step % cfg.run.checkpoint_every == 0:
                     checkpointer.save(step, state, meta(step, epoch, metrics))
         final_epoch = max(step - 1, 0) // steps_per_epoch
@@ -162,7 +161,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
             logger.scalars(step, val, prefix="val")
             checkpointer.save_if_best(step, inference_variables(state),
                                       meta(step, final_epoch, val),
-                                      val.get("abs_rel", val.get("loss", np.inf)))
+                                      val.get("select", val.get("loss", np.inf)))
         checkpointer.wait()
     finally:
         bar.close()

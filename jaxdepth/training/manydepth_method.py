@@ -5,8 +5,9 @@ the pose network and the multi-frame network; the objective is
 `jaxdepth.objectives.manydepth.manydepth_loss`. Freezing (``--freeze_teacher_epoch``) is
 part of the optimiser: from update number freeze_teacher_epoch * steps_per_epoch on, the
 teacher's and the pose network's updates are exactly zero (`freeze_after`), and the network
-stops moving its adaptive depth range at the same count. Their BatchNorm layers stay in
-train mode (batch statistics) after the freeze.
+stops moving its adaptive depth range at the same count. From that step on the train step
+is recompiled with the teacher's and the pose network's BatchNorm in eval mode (running
+statistics, no longer updated), as the reference puts the frozen networks in eval mode.
 
 `predict` is the single-frame teacher (what a test frame without a previous frame gets);
 `predict_multi` the multi-frame network on a (target, previous frame, K) triple.
@@ -94,6 +95,18 @@ class ManyDepthMethod(Method):
         at = freeze_step(cfg, steps_per_epoch)
         self.model = self.build_model(cfg, freeze=at)
         return optax.chain(base, freeze_after(at)), schedule
+
+    def train_phases(self, steps_per_epoch: int):
+        """The base phases up to the freeze, then the frozen phase: the same objective as the
+        phase it interrupts, the network with `frozen_eval` (eval-mode teacher and pose)."""
+        phases = super().train_phases(steps_per_epoch)
+        at = freeze_step(self.cfg, steps_per_epoch)
+        if at == NEVER:
+            return phases
+        active = [p for p in phases if p[0] <= at][-1][2]
+        frozen = self.model.clone(frozen_eval=True)
+        return [p for p in phases if p[0] < at] + [(at, frozen, active)] + \
+            [(first, frozen, objective) for first, _, objective in phases if first > at]
 
     def load_pretrained(self, state, cfg: Config):
         """ImageNet weights into the teacher, pose and multi-frame encoders (--weights_init

@@ -68,10 +68,12 @@ class Method:
 
     # -- what subclasses change
     def build_model(self, cfg: Config):
-        return Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
-                             pose_num_layers=cfg.model.pose_num_layers,
-                             scales=tuple(cfg.model.scales),
-                             pose_net=cfg.model.pose_source == "net")
+        m = cfg.model
+        bias = (geometry.depth_to_logit(m.init_depth, m.min_depth, m.max_depth)
+                if m.init_depth else None)
+        return Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=m.num_layers,
+                             pose_num_layers=m.pose_num_layers, scales=tuple(m.scales),
+                             pose_net=m.pose_source == "net", head_bias=bias)
 
     def build_objective(self, cfg: Config):
         return md2.make_objective(cfg)
@@ -81,6 +83,16 @@ class Method:
         from jaxdepth.training.step import make_optimizer
 
         return make_optimizer(cfg, steps_per_epoch)
+
+    def train_phases(self, steps_per_epoch: int):
+        """[(first_step, model, objective)] in ascending first_step, the first at 0: the train
+        step is compiled once per phase and changes at each first_step. By default one phase,
+        or two with the automask warm-up (--automask_warmup_epochs). Called after
+        `make_optimizer`, which may rebind `self.model`."""
+        if self.warmup_objective is None:
+            return [(0, self.model, self.objective)]
+        end = self.cfg.loss.automask_warmup_epochs * steps_per_epoch
+        return [(0, self.model, self.warmup_objective), (end, self.model, self.objective)]
 
     def _predict_fn(self, variables, image):
         cfg = self.cfg
@@ -129,13 +141,27 @@ class Method:
             out[k] = v.astype(np.float32) if k.endswith("mask") else colormap(v)
         return out
 
+    def loader_options(self) -> dict:
+        """Extra `KITTIRawDataset` arguments the evaluation loaders need for `predict_batch`
+        (planes: the superpixel settings)."""
+        return {}
+
+    def predict_batch(self, variables, batch) -> dict:
+        """`predict` on a loader batch (frame 0), with whatever else of the batch the method
+        uses (planes: its K and superpixels)."""
+        return self.predict(variables, batch.images[:, 0])
+
     def _validation_depth(self, variables, batch):
         """(B, H, W, 1) depth the validation pass scores for `batch`."""
-        return self.predict(variables, batch.images[:, 0])["depth"]
+        return self.predict_batch(variables, batch)["depth"]
 
     def validate(self, state, loader, cfg: Config) -> dict:
         """Median-scaled depth metrics on the validation split (its depth_gt at training
-        resolution, capped at 80 m, no crop: an indicative number, not the Eigen protocol)."""
+        resolution, capped at 80 m, no crop: an indicative number, not the Eigen protocol).
+        With a metric-scale term (--velocity_weight / --gps_weight) also 'metric_abs_rel'
+        (no scaling) and 'scale_ratio' (median over images of median(gt) / median(pred)), and
+        'select' (what the best checkpoint minimises) is metric_abs_rel: the median-scaled
+        error would pick a checkpoint from before the scale was learned."""
         variables = self.variables(state)
         gts, preds = [], []
         for i, batch in enumerate(loader.epoch(0)):
@@ -150,7 +176,15 @@ class Method:
             return {}
         res = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3, max_depth=80.0,
                                      scaling="median")
-        return {k: float(res[k]) for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1")}
+        out = {k: float(res[k]) for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1")}
+        out["select"] = out["abs_rel"]
+        if cfg.scale.velocity_weight > 0 or cfg.scale.gps_weight > 0:
+            metric = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3,
+                                            max_depth=80.0, scaling="none")
+            out.update(metric_abs_rel=float(metric["abs_rel"]),
+                       scale_ratio=float(metric["scale_ratio_median"]),
+                       select=float(metric["abs_rel"]))
+        return out
 
 
 def available():

@@ -96,6 +96,11 @@ class PlanesMethod(Method):
         return planes_net.apply_imagenet_weights(state, cfg.model.weights_init,
                                                  cfg.planes.input_channels)
 
-    def _validation_depth(self, variables, batch):
-        """Validation predicts with the batch's own K and superpixels."""
-        return self.predict(variables, batch.images[:, 0], batch.K, batch.superpixels)["depth"]
+    def loader_options(self) -> dict:
+        settings = superpixel_settings(self.cfg)
+        return {} if settings is None else {"superpixels": settings}
+
+    def predict_batch(self, variables, batch) -> dict:
+        """Validation and evaluation predict with the batch's own K and superpixels (cached
+        or computed at the native size, as in training)."""
+        return self.predict(variables, batch.images[:, 0], batch.K, batch.superpixels)

@@ -77,23 +77,30 @@ def abstract_state(model, optimizer, sample_batch, mesh=None):
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=repl), tree)
 
 
-def make_train_step(model, objective: Callable, optimizer, mesh=None):
+def make_train_step(model, objective: Callable, optimizer, mesh=None,
+                    steps_per_epoch: int = 0):
     """Returns ``step(state, batch, key) -> (state, metrics)``, jitted, state donated.
 
     objective(outputs, batch, key) -> (loss, aux scalars); `outputs` is what
     ``model.apply(variables, batch, train=True)`` returns (models read the fields they need:
     ``images_aug``, ``K``, ``superpixels`` ...). The key is folded with the
     step counter inside, so the same seed gives the same noise at the same step.
+    An objective with ``needs_epoch`` (G2S's epoch-dependent weight) is also given
+    ``epoch = step // steps_per_epoch`` (traced: one compiled step for all epochs).
     """
+    needs_epoch = getattr(objective, "needs_epoch", False)
+    if needs_epoch and steps_per_epoch < 1:
+        raise ValueError("make_train_step: the objective needs the epoch; give steps_per_epoch")
 
     def step(state, batch, key):
+        epoch = {"epoch": state["step"] // steps_per_epoch} if needs_epoch else {}
         key = jax.random.fold_in(key, state["step"])
 
         def loss_fn(params):
             outputs, new_vars = model.apply(
                 {"params": params, "batch_stats": state["batch_stats"]},
                 batch, train=True, mutable=["batch_stats"])
-            loss, aux = objective(outputs, batch, key)
+            loss, aux = objective(outputs, batch, key, **epoch)
             return loss, (aux, new_vars["batch_stats"])
 
         (loss, (aux, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(

@@ -40,7 +40,7 @@ class VDNMethod(Method):
         k = cfg.vdn.num_pseudo_inputs if cfg.vdn.prior == "vamp" else 0
         return VDNNet(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
                       pose_num_layers=cfg.model.pose_num_layers, scales=tuple(cfg.model.scales),
-                      num_pseudo_inputs=k, second_activation=vdn.clip_scale,
+                      num_pseudo_inputs=k, second_activation=vdn.scale_head(cfg),
                       pose_net=cfg.model.pose_source == "net")
 
     def build_objective(self, cfg: Config):

@@ -1,0 +1,113 @@
+"""Depth errors on independently moving objects vs the static scene (synthetic data).
+
+The synthetic driving world labels every pixel with its material (`material_02`), and its
+cars that drive (the car ahead at about the camera's speed and the oncoming traffic) have their
+own material, ``car_moving``. Two splits of the test images are reported:
+
+- pixels: per image, the prediction is median-scaled over all its valid pixels (the usual
+  per-image protocol), then the seven metrics are computed separately on the moving-object
+  pixels and on the rest, and averaged over the images that have at least `min_pixels` of
+  each. Dense ground truth (``proj_depth/groundtruth``) at the training resolution, cap 80 m.
+- frames: the Eigen-protocol rows (the caller's ground truth and crop) of the images with
+  moving-object pixels (at least `min_fraction` of the valid pixels) and of those without any.
+"""
+from __future__ import annotations
+
+from typing import Dict, Sequence
+
+import cv2
+import numpy as np
+
+from jaxdepth import metrics
+from jaxdepth.data.kitti import KITTIRawDataset
+from jaxdepth.data.loader import BatchLoader
+from jaxdepth.data.synthetic import MATERIAL_IDS
+
+MOVING_MATERIALS = ("car_moving",)
+
+
+def load_materials(data_path: str, split_file: str, height: int, width: int,
+                   img_ext: str = "", batch_size: int = 8):
+    """(materials, dense depth) lists of (height, width) maps for every line of a split, as
+    the loader gives them (nearest-neighbour resized). Raises a clear error for data without
+    material maps (real KITTI)."""
+    ds = KITTIRawDataset(data_path, split_file=split_file, height=height, width=width,
+                         frame_ids=(0,), img_ext=img_ext or None, is_train=False,
+                         load_material=True, load_depth_gt="improved")
+    loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
+    mats, gts = [], []
+    for batch in loader.epoch(0):
+        mats.extend(np.asarray(batch.material))
+        gts.extend(np.asarray(batch.depth_gt))
+    return mats, gts
+
+
+def _disp_to_depth_at(disp, shape):
+    h, w = shape
+    d = cv2.resize(np.asarray(disp, np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    return 1.0 / np.maximum(d, 1e-12)
+
+
+def moving_pixel_errors(disps: Sequence[np.ndarray], materials: Sequence[np.ndarray],
+                        dense_gts: Sequence[np.ndarray], min_depth=1e-3, max_depth=80.0,
+                        min_pixels=20, moving_ids=None) -> Dict[str, dict]:
+    """The pixel split (module docstring). disps: scaled disparities (any size, resized
+    bilinearly to the ground truth's); materials, dense_gts: (H, W) per image.
+    Returns {'moving objects': metrics, 'static scene': metrics}, each with 'num_images' and
+    'num_pixels', over the images that have both groups."""
+    ids = np.asarray(moving_ids if moving_ids is not None
+                     else [MATERIAL_IDS[m] for m in MOVING_MATERIALS])
+    groups = ("moving objects", "static scene")
+    per = {g: [] for g in groups}
+    pixels = {g: 0 for g in groups}
+    for disp, mat, gt in zip(disps, materials, dense_gts):
+        gt = np.asarray(gt, np.float64)
+        valid = (gt > min_depth) & (gt < max_depth)
+        if not valid.any():
+            continue
+        pred = _disp_to_depth_at(disp, gt.shape).astype(np.float64)
+        pred = np.clip(pred * metrics.median_scale(gt[valid], pred[valid]), min_depth, max_depth)
+        moving = np.isin(mat, ids)
+        sel = {"moving objects": valid & moving, "static scene": valid & ~moving}
+        if min(int(s.sum()) for s in sel.values()) < min_pixels:
+            continue
+        for g in groups:
+            per[g].append(metrics.depth_errors(gt[sel[g]], pred[sel[g]]))
+            pixels[g] += int(sel[g].sum())
+    out = {}
+    for g in groups:
+        rows = per[g]
+        res = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]} if rows else {}
+        out[g] = {**res, "num_images": len(rows), "num_pixels": pixels[g]}
+    return out
+
+
+def frames_with_moving_objects(materials: Sequence[np.ndarray], dense_gts: Sequence[np.ndarray],
+                               min_fraction=0.005, max_depth=80.0, moving_ids=None):
+    """Boolean per image: moving-object pixels make up at least `min_fraction` of its valid
+    pixels; and a second boolean: none at all (images in between belong to neither)."""
+    ids = np.asarray(moving_ids if moving_ids is not None
+                     else [MATERIAL_IDS[m] for m in MOVING_MATERIALS])
+    has, none = [], []
+    for mat, gt in zip(materials, dense_gts):
+        valid = (np.asarray(gt) > 0) & (np.asarray(gt) < max_depth)
+        frac = float((valid & np.isin(mat, ids)).sum()) / max(int(valid.sum()), 1)
+        has.append(frac >= min_fraction)
+        none.append(frac == 0.0)
+    return np.array(has), np.array(none)
+
+
+def format_moving_table(pixel_split: Dict[str, dict], frame_rows: Dict[str, dict]) -> str:
+    keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+    lines = ["moving objects (material car_moving) vs static scene:",
+             f"{'':34s}" + "".join(f"{k:>10s}" for k in keys) + f"{'images':>8s}"]
+    for name, r in list(pixel_split.items()) + list(frame_rows.items()):
+        if "abs_rel" not in r:
+            lines.append(f"{name:34s} (no images)")
+            continue
+        lines.append(f"{name:34s}" + "".join(f"{r[k]:10.4f}" for k in keys) +
+                     f"{int(r['num_images']):8d}")
+    lines.append("pixel rows: dense ground truth at the training size, per-image median scale "
+                 "over all pixels; frame rows: the table's protocol on the frames with / "
+                 "without moving-object pixels")
+    return "\n".join(lines)
