@@ -220,8 +220,16 @@ def test_init_depth_sets_the_disparity_heads_bias():
         medians[init] = float(np.median(geometry.disp_to_depth(sig, 0.1, 100.0)[1]))
     assert medians[0.0] < 0.5                        # Monodepth2: about 0.2 m
     assert 4.0 < medians[12.0] < 36.0                # the head's random weights spread it
+    # VDN: the location head (not the scale head) starts there too
+    cfg = validate(replace(Config(), data=dict(height=64, width=96), loss=dict(method="vdn"),
+                           model=dict(init_depth=12.0, pose_num_layers=0),
+                           vdn=dict(prior="fixed")))
+    v = methods.get(cfg).model.init(jax.random.key(0), x, method="predict_posterior")
+    np.testing.assert_allclose(v["params"]["depth"]["decoder"]["head_0"]["bias"], logit,
+                               rtol=1e-6)
+    assert not np.allclose(v["params"]["depth"]["scale_decoder"]["head_0"]["bias"], logit)
     for bad, msg in ((dict(model=dict(init_depth=200.0)), "--init_depth=200.0"),
-                     (dict(model=dict(init_depth=5.0), loss=dict(method="vdn")),
+                     (dict(model=dict(init_depth=5.0), loss=dict(method="planes")),
                       "--init_depth=5.0: only")):
         with pytest.raises(ConfigError, match=msg):
             validate(replace(Config(), **bad))

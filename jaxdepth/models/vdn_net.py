@@ -25,7 +25,7 @@ through the eval-mode affine normalisation into the shared weights and the pseud
 """
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import flax.linen as nn
 import jax
@@ -67,12 +67,14 @@ class TwoHeadDepthNet(nn.Module):
     num_layers: int = 18
     scales: Sequence[int] = (0, 1, 2, 3)
     second_activation: Callable = clip_scale
+    head_bias: Optional[float] = None  # initial location-head bias (`geometry.depth_to_logit`)
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         feats = ResnetEncoder(num_layers=self.num_layers, name="encoder")(x, train=train)
         ch = encoder_channels(self.num_layers)
-        disps = DepthDecoder(num_ch_enc=ch, scales=tuple(self.scales), name="decoder")(feats)
+        disps = DepthDecoder(num_ch_enc=ch, scales=tuple(self.scales), head_bias=self.head_bias,
+                             name="decoder")(feats)
         second = DepthDecoder(num_ch_enc=ch, scales=tuple(self.scales),
                               activation=self.second_activation, name="scale_decoder")(feats)
         return tuple(disps), tuple(second)
@@ -91,10 +93,12 @@ class VDNNet(nn.Module):
     num_pseudo_inputs: int = 20
     second_activation: Callable = clip_scale
     pose_net: bool = True
+    head_bias: Optional[float] = None
 
     def setup(self):
         self.depth = TwoHeadDepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
-                                     second_activation=self.second_activation)
+                                     second_activation=self.second_activation,
+                                     head_bias=self.head_bias)
         if self.pose_net:
             self.pose = PoseNet(num_layers=self.pose_num_layers)
         if self.num_pseudo_inputs > 0:

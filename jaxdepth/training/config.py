@@ -239,8 +239,8 @@ def _validate_poses(cfg: Config):
     if d.dataset in SCANNET_DATASETS and cfg.run.evaluate_after:
         raise ConfigError(f"--evaluate_after: the Eigen-protocol table needs KITTI-layout data, "
                           f"not --dataset={d.dataset} (use bin/reconstruct.py)")
-    if m.init_depth and cfg.loss.method != "monodepth2":
-        raise ConfigError(f"--init_depth={m.init_depth}: only for --method=monodepth2")
+    if m.init_depth and cfg.loss.method not in ("monodepth2", "vdn"):
+        raise ConfigError(f"--init_depth={m.init_depth}: only for --method=monodepth2 / vdn")
     if m.init_depth and not m.min_depth < m.init_depth < m.max_depth:
         raise ConfigError(f"--init_depth={m.init_depth}: must lie inside (--min_depth, "
                           f"--max_depth) = ({m.min_depth}, {m.max_depth})")

@@ -69,11 +69,9 @@ class Method:
     # -- what subclasses change
     def build_model(self, cfg: Config):
         m = cfg.model
-        bias = (geometry.depth_to_logit(m.init_depth, m.min_depth, m.max_depth)
-                if m.init_depth else None)
         return Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=m.num_layers,
                              pose_num_layers=m.pose_num_layers, scales=tuple(m.scales),
-                             pose_net=m.pose_source == "net", head_bias=bias)
+                             pose_net=m.pose_source == "net", head_bias=init_depth_bias(cfg))
 
     def build_objective(self, cfg: Config):
         return md2.make_objective(cfg)
@@ -185,6 +183,13 @@ class Method:
                        scale_ratio=float(metric["scale_ratio_median"]),
                        select=float(metric["abs_rel"]))
         return out
+
+
+def init_depth_bias(cfg: Config):
+    """The disparity head's initial bias for --init_depth (None: the default initialisation)."""
+    m = cfg.model
+    return geometry.depth_to_logit(m.init_depth, m.min_depth, m.max_depth) if m.init_depth \
+        else None
 
 
 def available():

@@ -26,7 +26,7 @@ from jaxdepth import geometry, truncnorm
 from jaxdepth.models.vdn_net import DiscreteDispNet, SelfTeachingNet, VDNNet
 from jaxdepth.objectives import discrete, photometric_uncertainty as pu, self_teaching, vdn
 from jaxdepth.training.config import Config, ConfigError
-from jaxdepth.training.methods import Method, register
+from jaxdepth.training.methods import Method, init_depth_bias, register
 
 # Key of the test-time posterior samples: fixed, so that evaluation is reproducible.
 TEST_SAMPLE_SEED = 0
@@ -41,7 +41,7 @@ class VDNMethod(Method):
         return VDNNet(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
                       pose_num_layers=cfg.model.pose_num_layers, scales=tuple(cfg.model.scales),
                       num_pseudo_inputs=k, second_activation=vdn.scale_head(cfg),
-                      pose_net=cfg.model.pose_source == "net")
+                      pose_net=cfg.model.pose_source == "net", head_bias=init_depth_bias(cfg))
 
     def build_objective(self, cfg: Config):
         return vdn.make_objective(cfg)
