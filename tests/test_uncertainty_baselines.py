@@ -239,3 +239,39 @@ def test_uncertainty_by_material_normalises_per_image_and_pools():
     np.testing.assert_allclose(tx["uncertainty"], 1.0 / 3.0)
     np.testing.assert_allclose(tl["mean_depth"], 5.5)
     assert out["paired"] == {"images": 2, "fraction_textureless_higher": 1.0}
+
+
+def test_uncertainty_by_material_at_matched_depth_removes_the_depth_confound():
+    """A depth variance that only grows with depth (u = depth^4, no texture effect) makes far
+    textured pixels look more uncertain when pooled, but equal within each depth bin; a real
+    texture effect (x3 on textureless) shows in every bin."""
+    from jaxdepth.training.evaluate_uncertainty import (format_material_table,
+                                                          uncertainty_by_material)
+
+    rng = np.random.default_rng(0)
+    h, w = 20, 40
+    mat = np.full((h, w), 5)
+    mat[:, : w // 2] = 6                              # left half textureless
+    gts, mats, pure, texture = [], [], [], []
+    for _ in range(3):
+        gt = rng.uniform(5.0, 12.0, (h, w))
+        gt[:, w // 2:] += rng.choice([0.0, 20.0], (h, w // 2))   # textured: some of it far
+        gts.append(gt)
+        mats.append(mat)
+        pure.append(gt ** 4)
+        texture.append(gt ** 4 * np.where(mat == 6, 3.0, 1.0))
+    bins = ((5.0, 12.0), (25.0, 32.0))
+    out = uncertainty_by_material({"material": mats, "depth_gt": gts, "uncertainty": pure},
+                                  depth_bins=bins, min_pixels=5)
+    assert out["textured (5)"]["uncertainty"] > 2 * out["textureless (6, 7)"]["uncertainty"]
+    first = out["by_depth"][0]
+    assert first["paired_images"] == 3
+    ratio = first["textureless (6, 7)"]["uncertainty"] / first["textured (5)"]["uncertainty"]
+    assert 0.8 < ratio < 1.25                          # same depths, same variance
+    assert out["by_depth"][1]["textureless (6, 7)"]["images"] == 0   # no far textureless
+    out = uncertainty_by_material({"material": mats, "depth_gt": gts, "uncertainty": texture},
+                                  depth_bins=bins, min_pixels=5)
+    first = out["by_depth"][0]
+    ratio = first["textureless (6, 7)"]["uncertainty"] / first["textured (5)"]["uncertainty"]
+    assert 2.4 < ratio < 3.75 and first["fraction_first_higher"] == 1.0
+    assert "at matched ground-truth depth" in format_material_table(out)

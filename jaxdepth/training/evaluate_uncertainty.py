@@ -124,8 +124,11 @@ def write_sparsification_plots(curves: Dict[str, Dict[str, dict]], out_dir: str,
     return paths
 
 
-def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0,
-                            groups=None) -> Dict[str, dict]:
+DEPTH_BINS = ((0.0, 8.0), (8.0, 15.0), (15.0, 25.0), (25.0, 40.0), (40.0, 80.0))
+
+
+def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0, groups=None,
+                            depth_bins=DEPTH_BINS, min_pixels=20) -> Dict[str, dict]:
     """Median-normalised uncertainty per material group, at the training resolution.
 
     maps: `predict_maps(..., load_material=True, load_depth_gt=True)` output with
@@ -134,7 +137,11 @@ def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0,
     differ by their squared scale), then pooled per group. Returns
     {group: dict(pixels, uncertainty (mean normalised), scale (if present), mean_depth)} and
     'paired': the fraction of images containing both groups in which the textureless mean
-    exceeds the textured one.
+    exceeds the textured one; and 'by_depth': the same comparison at matched depth, one row
+    per ground-truth depth bin [lo, hi) of `depth_bins` (a depth variance grows steeply with
+    depth, so the pooled means compare the groups' depths as much as their textures): the
+    mean over images of each group's mean normalised uncertainty, over images with at least
+    `min_pixels` of the group in the bin, and the paired fraction over images with both.
     """
     groups = groups or {"textureless (6, 7)": tuple(TEXTURELESS.values()),
                         "textured (5)": tuple(TEXTURED.values())}
@@ -169,14 +176,44 @@ def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0,
         out[g] = {"pixels": counts[g], "mean_depth": sums[g]["depth"] / n,
                   **{k: sums[g][k] / n for k in keys}}
     out["paired"] = {"images": both, "fraction_textureless_higher": wins / max(both, 1)}
+    out["by_depth"] = _by_depth(maps, groups, max_depth, depth_bins, min_pixels)
     return out
+
+
+def _by_depth(maps, groups, max_depth, depth_bins, min_pixels):
+    names = list(groups)
+    rows = []
+    for lo, hi in depth_bins:
+        means = {g: [] for g in names}
+        wins = both = 0
+        for mat, gt, unc in zip(maps["material"], maps["depth_gt"], maps["uncertainty"]):
+            gt = np.asarray(gt)
+            valid = (gt > 0) & (gt < max_depth)
+            if not valid.any():
+                continue
+            u = np.asarray(unc, np.float64) / max(float(np.median(np.asarray(unc)[valid])), 1e-30)
+            in_bin = valid & (gt >= lo) & (gt < hi)
+            image = {}
+            for g in names:
+                sel = in_bin & np.isin(mat, groups[g])
+                if int(sel.sum()) >= min_pixels:
+                    image[g] = float(u[sel].mean())
+                    means[g].append(image[g])
+            if len(image) == len(names) == 2:
+                both += 1
+                wins += int(image[names[0]] > image[names[1]])
+        rows.append({"depth": [lo, hi],
+                     **{g: {"images": len(v), "uncertainty": float(np.mean(v)) if v else None}
+                        for g, v in means.items()},
+                     "paired_images": both, "fraction_first_higher": wins / max(both, 1)})
+    return rows
 
 
 def format_material_table(by_material: Dict[str, dict]) -> str:
     """Text block of `uncertainty_by_material`."""
     lines = ["uncertainty by material (per-image median-normalised; 1 = the image's median)"]
     for g, r in by_material.items():
-        if g == "paired":
+        if g in ("paired", "by_depth"):
             continue
         extra = f"  scale {r['scale']:.3f}" if "scale" in r else ""
         lines.append(f"  {g:20s} pixels {r['pixels']:8d}  mean depth {r['mean_depth']:6.2f} m"
@@ -184,4 +221,15 @@ def format_material_table(by_material: Dict[str, dict]) -> str:
     p = by_material["paired"]
     lines.append(f"  images with both groups: {p['images']}, textureless higher in "
                  f"{100 * p['fraction_textureless_higher']:.1f} %")
+    rows = by_material.get("by_depth", [])
+    if rows:
+        names = [g for g in by_material if g not in ("paired", "by_depth")]
+        lines.append("  at matched ground-truth depth (mean over images of the normalised mean):")
+        for r in rows:
+            cells = "".join(f"  {g.split(' ')[0]} " + (f"{r[g]['uncertainty']:.3f}" if
+                            r[g]["uncertainty"] is not None else "-") + f" ({r[g]['images']})"
+                            for g in names)
+            lines.append(f"    {r['depth'][0]:4.0f}-{r['depth'][1]:<4.0f} m{cells}  "
+                         f"{names[0].split(' ')[0]} higher in {r['paired_images']} paired "
+                         f"images: {100 * r['fraction_first_higher']:.1f} %")
     return "\n".join(lines)
