@@ -139,9 +139,5 @@ def multi_frame_mask(outputs, height, width, min_depth=0.1, max_depth=100.0):
 
 def make_objective(cfg):
     """Binds the config once (no option branches inside the loss)."""
-    return partial(manydepth_loss, frame_ids=tuple(cfg.data.frame_ids),
-                   scales=tuple(cfg.model.scales), min_depth=cfg.model.min_depth,
-                   max_depth=cfg.model.max_depth, ssim_alpha=cfg.loss.ssim_alpha,
-                   disparity_smoothness=cfg.loss.disparity_smoothness,
-                   automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise,
+    return partial(manydepth_loss, **md2.loss_settings(cfg),
                    consistency_weight=cfg.multiframe.consistency_weight)

@@ -146,13 +146,18 @@ def translation_norm(T):
     return jnp.mean(jnp.linalg.norm(T[..., :3, 3], axis=-1))
 
 
+def loss_settings(cfg) -> dict:
+    """The photometric-loss keywords every objective built on Monodepth2's takes."""
+    return dict(frame_ids=tuple(cfg.data.frame_ids), scales=tuple(cfg.model.scales),
+                min_depth=cfg.model.min_depth, max_depth=cfg.model.max_depth,
+                ssim_alpha=cfg.loss.ssim_alpha,
+                disparity_smoothness=cfg.loss.disparity_smoothness,
+                automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise)
+
+
 def make_objective(cfg):
     """Binds the config once (no option branches inside the loss)."""
     from functools import partial
 
-    return partial(monodepth2_loss, frame_ids=tuple(cfg.data.frame_ids),
-                   scales=tuple(cfg.model.scales), min_depth=cfg.model.min_depth,
-                   max_depth=cfg.model.max_depth, ssim_alpha=cfg.loss.ssim_alpha,
-                   disparity_smoothness=cfg.loss.disparity_smoothness,
-                   automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise,
+    return partial(monodepth2_loss, **loss_settings(cfg),
                    pose_fn=POSE_SOURCES[cfg.model.pose_source])

@@ -79,9 +79,4 @@ def photometric_uncertainty_loss(outputs, batch, key, *, frame_ids, scales, min_
 
 def make_objective(cfg):
     """Binds the config once."""
-    return functools.partial(
-        photometric_uncertainty_loss, frame_ids=tuple(cfg.data.frame_ids),
-        scales=tuple(cfg.model.scales), min_depth=cfg.model.min_depth,
-        max_depth=cfg.model.max_depth, ssim_alpha=cfg.loss.ssim_alpha,
-        disparity_smoothness=cfg.loss.disparity_smoothness, automask=cfg.loss.automask,
-        identity_noise=cfg.loss.identity_noise)
+    return functools.partial(photometric_uncertainty_loss, **md2.loss_settings(cfg))

@@ -143,9 +143,5 @@ def make_objective(cfg):
     if p.n2d and p.normal_loss_weight > 0:
         normal = partial(scale_free_normal_loss, weight=p.normal_loss_weight,
                          kind=p.normal_loss_kind)
-    return partial(planes_loss, frame_ids=tuple(cfg.data.frame_ids),
-                   scales=tuple(cfg.model.scales), smoothness_term=smooth, normal_term=normal,
-                   min_depth=cfg.model.min_depth, max_depth=cfg.model.max_depth,
-                   ssim_alpha=cfg.loss.ssim_alpha,
-                   disparity_smoothness=cfg.loss.disparity_smoothness,
-                   automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise)
+    return partial(planes_loss, **md2.loss_settings(cfg), smoothness_term=smooth,
+                   normal_term=normal)

@@ -274,11 +274,7 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
 
 def make_objective(cfg):
     """Binds the config once; the prior (--prior) is chosen here, not branched on in the loss."""
-    m = cfg.model
     return functools.partial(
-        vdn_loss, frame_ids=tuple(cfg.data.frame_ids), scales=tuple(m.scales),
-        prior=PRIORS[cfg.vdn.prior], min_depth=m.min_depth, max_depth=m.max_depth,
-        ssim_alpha=cfg.loss.ssim_alpha, disparity_smoothness=cfg.loss.disparity_smoothness,
-        automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise,
+        vdn_loss, **md2.loss_settings(cfg), prior=PRIORS[cfg.vdn.prior],
         num_samples=cfg.vdn.num_samples, kl_weight=cfg.vdn.kl_weight,
         sample_batch=cfg.vdn.sample_batch, pose_fn=md2.POSE_SOURCES[cfg.model.pose_source])

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 from typing import Dict, Sequence
 
-import cv2
 import numpy as np
 
 from jaxdepth import metrics
 from jaxdepth.data.kitti import KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
 from jaxdepth.data.synthetic import MATERIAL_IDS
+from jaxdepth.training.evaluate import resize_disparity_to_depth
 
 MOVING_MATERIALS = ("car_moving",)
 
@@ -42,12 +42,6 @@ def load_materials(data_path: str, split_file: str, height: int, width: int,
     return mats, gts
 
 
-def _disp_to_depth_at(disp, shape):
-    h, w = shape
-    d = cv2.resize(np.asarray(disp, np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-    return 1.0 / np.maximum(d, 1e-12)
-
-
 def moving_pixel_errors(disps: Sequence[np.ndarray], materials: Sequence[np.ndarray],
                         dense_gts: Sequence[np.ndarray], min_depth=1e-3, max_depth=80.0,
                         min_pixels=20, moving_ids=None) -> Dict[str, dict]:
@@ -65,7 +59,7 @@ def moving_pixel_errors(disps: Sequence[np.ndarray], materials: Sequence[np.ndar
         valid = (gt > min_depth) & (gt < max_depth)
         if not valid.any():
             continue
-        pred = _disp_to_depth_at(disp, gt.shape).astype(np.float64)
+        pred = resize_disparity_to_depth(disp, gt.shape).astype(np.float64)
         pred = np.clip(pred * metrics.median_scale(gt[valid], pred[valid]), min_depth, max_depth)
         moving = np.isin(mat, ids)
         sel = {"moving objects": valid & moving, "static scene": valid & ~moving}
