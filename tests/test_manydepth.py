@@ -15,6 +15,7 @@ from scipy import ndimage
 from jaxdepth import cost_volume as cv
 from jaxdepth.models import manydepth_net as mdn
 from jaxdepth.objectives import manydepth as md_obj
+from jaxdepth.objectives import monodepth2 as md2_obj
 
 from training_fixtures import BATCH, HEIGHT, WIDTH, tiny_config
 
@@ -234,6 +235,31 @@ def test_augmented_samples_get_no_multi_frame_reprojection_loss(mode):
     plain = out._replace(lookup_mode=jnp.zeros(2, jnp.int32))
     assert float(_multi_reprojection(plain, with_sources(batch, 0), scales)) != float(
         _multi_reprojection(plain, batch, scales))
+
+
+def test_multi_pose_gradient_off_leaves_only_the_teachers_pose_gradient():
+    """With multi_pose_gradient=False the pose gradient of the whole loss equals that of the
+    teacher's Monodepth2 loss alone; with the default it differs by the multi-frame warp's
+    gradient (nonzero), and the loss value is the same either way."""
+    out, batch, scales = _fake_outputs_and_batch([mdn.LOOKUP_REAL, mdn.LOOKUP_REAL])
+    key = jax.random.key(0)
+    ids = (0, -1, 1)
+
+    def loss(translation, **kw):
+        o = out._replace(translation=translation)
+        return md_obj.manydepth_loss(o, batch, key, frame_ids=ids, scales=scales, **kw)[0]
+
+    def teacher(translation):
+        o = md2_obj.DepthPoseOutputs(out.teacher_disps, out.axisangle, translation)
+        return md2_obj.monodepth2_loss(o, batch, key, frame_ids=ids, scales=scales)[0]
+
+    t = out.translation
+    g_off = jax.grad(functools.partial(loss, multi_pose_gradient=False))(t)
+    g_on = jax.grad(loss)(t)
+    g_teacher = jax.grad(teacher)(t)
+    np.testing.assert_allclose(np.asarray(g_off), np.asarray(g_teacher), rtol=1e-5, atol=1e-8)
+    assert float(jnp.abs(g_on - g_teacher).max()) > 1e-4 * float(jnp.abs(g_teacher).max())
+    assert float(loss(t, multi_pose_gradient=False)) == float(loss(t))
 
 
 def test_lookup_augmentation_frequencies():

@@ -12,8 +12,8 @@ import jax
 import numpy as np
 import pytest
 
-from jaxdepth.training import datasets, loop
-from jaxdepth.training.config import replace
+from jaxdepth.training import checkpoint as ckpt_lib, datasets, loop
+from jaxdepth.training.config import ConfigError, replace
 
 from training_fixtures import REPO, make_dataset, subprocess_env, tiny_config
 
@@ -60,6 +60,36 @@ def test_resume_continues_exactly_and_reruns_are_bit_identical(data_root, tmp_pa
     assert first == a[:3]
     assert [s for s, _ in resumed["history"]] == [4, 5, 6]
     assert _losses(resumed) == a[3:]
+
+    # a fresh run into a run_dir with checkpoints is refused before anything is written
+    run_dir = tmp_path / "part"
+    before = ckpt_lib.saved_steps(str(run_dir))
+    assert before and before[-1] == 6
+    config_json = (run_dir / "config.json").read_text()
+    with pytest.raises(ConfigError, match=r"steps \d+\.\.6.*--resume.*--overwrite"):
+        loop.train(part)
+    assert ckpt_lib.saved_steps(str(run_dir)) == before
+    assert (run_dir / "config.json").read_text() == config_json
+
+
+def test_overwrite_deletes_the_old_checkpoints_and_excludes_resume(tmp_path):
+    """Step folders (digits only) count; orbax's temporary folders and files do not."""
+    run_dir = tmp_path / "run"
+    for sub, names in (("checkpoints", ["200", "300", "400.orbax-checkpoint-tmp-1"]),
+                       ("best", ["300"])):
+        for n in names:
+            (run_dir / sub / n).mkdir(parents=True)
+    (run_dir / "checkpoints" / "17").write_text("a file, not a step")
+    assert ckpt_lib.saved_steps(str(run_dir)) == [200, 300]
+    cfg = tiny_config(tmp_path, run_dir)
+    with pytest.raises(ConfigError, match="exclude each other"):
+        loop.prepare_run_dir(replace(cfg, run=dict(resume=True, overwrite=True)))
+    loop.prepare_run_dir(replace(cfg, run=dict(resume=True)))  # continues: nothing deleted
+    assert ckpt_lib.saved_steps(str(run_dir)) == [200, 300]
+    loop.prepare_run_dir(replace(cfg, run=dict(overwrite=True)))
+    assert ckpt_lib.saved_steps(str(run_dir)) == []
+    assert not (run_dir / "checkpoints").exists() and not (run_dir / "best").exists()
+    loop.prepare_run_dir(cfg)  # an empty run_dir needs neither flag
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data_root, tmp_path, monkeypatch):

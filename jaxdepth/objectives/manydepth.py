@@ -16,6 +16,10 @@ batch -> (loss, aux).
       complement of M (no identity automask there: the consistency mask replaces it),
       normalised by the mask sum (ManyDepth's denominator, sum(L m) / (sum(m) + 1e-7));
     - edge-aware smoothness, as Monodepth2, weight disparity_smoothness / 2^s.
+  The poses in L_multi's warp are the pose network's, with their gradient (the reference);
+  `multi_pose_gradient=False` makes them constants there, so the pose network learns from the
+  teacher's loss only (from random weights the multi-frame loss otherwise pulls the shared
+  pose's scale down before the teacher has learnt it).
   The 1/4-resolution masks are brought to full resolution by nearest-neighbour repetition.
 """
 from __future__ import annotations
@@ -99,7 +103,7 @@ def multi_frame_terms(disps, teacher_disps, mask, batch, T, *, scales, min_depth
 
 def manydepth_loss(outputs, batch, key, *, frame_ids: Sequence[int], scales, min_depth=0.1,
                    max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3, automask=True,
-                   identity_noise=1e-5, consistency_weight=1.0):
+                   identity_noise=1e-5, consistency_weight=1.0, multi_pose_gradient=True):
     """ManyDepth's training loss (module docstring). Returns (loss, aux dict of scalars)."""
     teacher_out = md2.DepthPoseOutputs(outputs.teacher_disps, outputs.axisangle,
                                        outputs.translation)
@@ -110,7 +114,8 @@ def manydepth_loss(outputs, batch, key, *, frame_ids: Sequence[int], scales, min
     _, _, height, width, _ = batch.images.shape
     T = md2.source_poses(outputs.axisangle, outputs.translation, frame_ids)
     mask = multi_frame_mask(outputs, height, width, min_depth, max_depth)
-    multi, terms = multi_frame_terms(outputs.disps, outputs.teacher_disps, mask, batch, T,
+    T_multi = T if multi_pose_gradient else jax.lax.stop_gradient(T)
+    multi, terms = multi_frame_terms(outputs.disps, outputs.teacher_disps, mask, batch, T_multi,
                                      scales=scales, min_depth=min_depth, max_depth=max_depth,
                                      ssim_alpha=ssim_alpha,
                                      disparity_smoothness=disparity_smoothness)
@@ -140,4 +145,5 @@ def multi_frame_mask(outputs, height, width, min_depth=0.1, max_depth=100.0):
 def make_objective(cfg):
     """Binds the config once (no option branches inside the loss)."""
     return partial(manydepth_loss, **md2.loss_settings(cfg),
-                   consistency_weight=cfg.multiframe.consistency_weight)
+                   consistency_weight=cfg.multiframe.consistency_weight,
+                   multi_pose_gradient=cfg.multiframe.multi_pose_gradient)

@@ -8,6 +8,7 @@ behind four functions so that a move to orbax's v1 API stays local.
 from __future__ import annotations
 
 import os
+import shutil
 from typing import Optional
 
 import orbax.checkpoint as ocp
@@ -76,6 +77,25 @@ class Checkpointer:
     def close(self):
         self._latest.close()
         self._best.close()
+
+
+def saved_steps(run_dir: str) -> list[int]:
+    """The completed checkpoint steps in ``<run_dir>/checkpoints`` and ``<run_dir>/best``
+    (sorted, without opening orbax: step folders are named by their step; a save in progress
+    is a temporary folder with a suffix)."""
+    steps = set()
+    for sub in ("checkpoints", "best"):
+        d = os.path.join(run_dir, sub)
+        if os.path.isdir(d):
+            steps.update(int(n) for n in os.listdir(d)
+                         if n.isdigit() and os.path.isdir(os.path.join(d, n)))
+    return sorted(steps)
+
+
+def clear_run_checkpoints(run_dir: str):
+    """Deletes ``<run_dir>/checkpoints`` and ``<run_dir>/best`` (--overwrite)."""
+    for sub in ("checkpoints", "best"):
+        shutil.rmtree(os.path.join(run_dir, sub), ignore_errors=True)
 
 
 def find_checkpoint(path: str):

@@ -74,6 +74,7 @@ class RunConfig:
     run_dir: str = "runs/default"
     seed: int = 0
     resume: bool = False
+    overwrite: bool = False            # start over in a run_dir that holds checkpoints
     log_every: int = 50
     image_every: int = 500
     val_every: int = 1000
@@ -144,6 +145,7 @@ class MultiFrameConfig:
     missing_frame_prob: float = 0.25   # per sample: lookup pose zeroed (empty cost volume)
     freeze_teacher_epoch: int = 15     # teacher, pose net and depth range frozen from here
     consistency_weight: float = 1.0    # L1 to the single-frame teacher on untrusted pixels
+    multi_pose_gradient: bool = True   # the multi-frame loss also trains the pose network
 
 
 @dataclass(frozen=True)

@@ -64,6 +64,8 @@ _HELP = {
     "run_dir": "run directory: checkpoints, logs, effective flags",
     "seed": "random seed (initialisation, data order, augmentation, noise)",
     "resume": "resume from the latest checkpoint in --run_dir",
+    "overwrite": "start over in a --run_dir that already holds checkpoints (deletes them); "
+                 "without it (or --resume) such a run_dir is refused",
     "log_every": "steps between scalar logs",
     "image_every": "steps between image logs",
     "val_every": "steps between validation passes (0 = never)",
@@ -132,6 +134,8 @@ _HELP = {
     "freeze_teacher_epoch": "manydepth: epoch from which the teacher, the pose network and the "
                             "adaptive depth range are frozen",
     "consistency_weight": "manydepth: weight of the L1 consistency loss to the teacher",
+    "multi_pose_gradient": "manydepth: the multi-frame reprojection loss also trains the pose "
+                           "network (the reference); false: poses are constants in that loss",
 }
 
 # one flag per field of every Config section (field names are unique across sections)

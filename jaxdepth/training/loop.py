@@ -17,7 +17,7 @@ import numpy as np
 
 from jaxdepth.training import checkpoint as ckpt_lib
 from jaxdepth.training import methods, step as step_lib
-from jaxdepth.training.config import Config, validate
+from jaxdepth.training.config import Config, ConfigError, validate
 from jaxdepth.training.datasets import build_loaders
 from jaxdepth.training.logging import RunLogger
 
@@ -57,11 +57,32 @@ def write_run_files(cfg: Config, flags_text: str | None = None):
             f.write(flags_text)
 
 
+def prepare_run_dir(cfg: Config, is_main: bool = True):
+    """A run_dir holding checkpoints is continued only with --resume and restarted only with
+    --overwrite (which deletes them); otherwise a ConfigError names both, before anything in
+    it is written."""
+    run = cfg.run
+    if run.resume and run.overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other")
+    steps = ckpt_lib.saved_steps(run.run_dir)
+    if not steps or run.resume:
+        return
+    if not run.overwrite:
+        raise ConfigError(
+            f"--run_dir={run.run_dir} already holds checkpoints (steps {steps[0]}..{steps[-1]}): "
+            "pass --resume to continue that run, --overwrite to start over (deletes them), "
+            "or choose another --run_dir")
+    if is_main:
+        ckpt_lib.clear_run_checkpoints(run.run_dir)
+        print(f"--overwrite: deleted the checkpoints of {run.run_dir}")
+
+
 def train(cfg: Config, flags_text: str | None = None) -> dict:
     """Trains `cfg.loss.method`; returns a summary dict (final step, last metrics, run_dir)."""
     cfg = validate(cfg)
     maybe_init_distributed(cfg.run)
     is_main = jax.process_index() == 0
+    prepare_run_dir(cfg, is_main)
     if is_main:
         write_run_files(cfg, flags_text)
 
