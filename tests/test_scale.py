@@ -207,6 +207,35 @@ def test_wrapper_epoch_schedule_and_missing_fields():
         const(outputs, batch._replace(gps=None), key)
 
 
+def test_velocity_warmup_switches_the_weight_at_the_epoch():
+    """Weight 0.02 in epochs 0-7, 0.3 from epoch 8 (traced epoch under jit too); the term
+    itself is the constant-weight one's."""
+    outputs, batch = _fake(np.random.default_rng(5))
+    key = jax.random.key(0)
+
+    def base(o, b, k):
+        return jnp.float32(0.5), {}
+
+    warm = scale.with_scale_terms(base, _cfg(velocity_weight=0.3, velocity_warmup_epochs=8,
+                                             velocity_warmup_weight=0.02))
+    assert warm.needs_epoch
+    assert not scale.with_scale_terms(base, _cfg(velocity_weight=0.3)).needs_epoch
+    lv = float(scale.with_scale_terms(base, _cfg(velocity_weight=1.0))(
+        outputs, batch, key)[1]["velocity_loss"])
+    step = jax.jit(lambda e: warm(outputs, batch, key, epoch=e)[0])
+    for epoch, w in ((0, 0.02), (7, 0.02), (8, 0.3), (19, 0.3)):
+        loss, aux = warm(outputs, batch, key, epoch=epoch)
+        assert float(loss) == pytest.approx(0.5 + w * lv, rel=1e-5)
+        assert float(aux["velocity_weight"]) == pytest.approx(w)
+        assert float(step(jnp.int32(epoch))) == pytest.approx(float(loss), rel=1e-6)
+    with pytest.raises(ValueError, match="without `epoch`"):
+        warm(outputs, batch, key)
+    with pytest.raises(cfg_lib.ConfigError, match="--velocity_warmup_epochs=8: needs"):
+        cfg_lib.validate(cfg_lib.replace(
+            _cfg(velocity_warmup_epochs=8, velocity_warmup_weight=0.1),
+            data=dict(height=64, width=64)))
+
+
 def test_pair_translations_invert_frames_before_the_target():
     outputs, _ = _fake(np.random.default_rng(4))
     got = np.asarray(scale.pair_translations(outputs, (0, -1, 1)))

@@ -162,12 +162,24 @@ def _require(batch, fields, flag):
                          "oxts data, loaded with load_oxts=True, provides them)")
 
 
-def velocity_term(weight: float):
-    """(translations (B, S, 3), batch, epoch) -> (weight * L_v, aux)."""
+def velocity_term(weight: float, warmup_epochs: int = 0, warmup_weight: float = 0.0):
+    """(translations (B, S, 3), batch, epoch) -> (w * L_v, aux with 'velocity_weight');
+    w = warmup_weight in epochs < warmup_epochs, then weight (`epoch` is required when
+    warmup_epochs > 0)."""
+    def weight_at(epoch):
+        if warmup_epochs <= 0:
+            return jnp.asarray(weight, jnp.float32)
+        if epoch is None:
+            raise ValueError("--velocity_warmup_epochs: the objective was called without "
+                             "`epoch`")
+        return jnp.where(jnp.asarray(epoch) < warmup_epochs, jnp.float32(warmup_weight),
+                         jnp.float32(weight))
+
     def term(t, batch, epoch):
         _require(batch, ("speed", "timestamps"), "velocity_weight")
         lv = velocity_loss(t, batch.speed, batch.timestamps)
-        return weight * lv, {"velocity_loss": lv}
+        w = weight_at(epoch)
+        return w * lv, {"velocity_loss": lv, "velocity_weight": w}
 
     return term
 
@@ -206,7 +218,8 @@ def with_scale_terms(objective: Callable, cfg) -> Callable:
     """`objective` plus the enabled scale terms (itself when cfg.scale enables none).
 
     objective(outputs, batch, key) -> (loss, aux). The result has the same signature plus an
-    optional `epoch` keyword (needed only by gps_weight_schedule='g2s_epoch') and returns
+    optional `epoch` keyword (needed by gps_weight_schedule='g2s_epoch' and by
+    velocity_warmup_epochs > 0) and returns
     (loss + velocity_weight * L_v + w_g * L_g2s, aux + {velocity_loss, gps_loss, gps_scale,
     gps_weight}), w_g = gps_weight (times `g2s_epoch_weight` with that schedule). The terms
     are chosen here once, from the config.
@@ -214,7 +227,8 @@ def with_scale_terms(objective: Callable, cfg) -> Callable:
     sc = cfg.scale
     terms = []
     if sc.velocity_weight > 0:
-        terms.append(velocity_term(sc.velocity_weight))
+        terms.append(velocity_term(sc.velocity_weight, sc.velocity_warmup_epochs,
+                                   sc.velocity_warmup_weight))
     if sc.gps_weight > 0:
         terms.append(gps_term(sc.gps_weight, sc.gps_weight_schedule, cfg.optim.num_epochs,
                               sc.gps_drop_altitude))
@@ -233,5 +247,7 @@ def with_scale_terms(objective: Callable, cfg) -> Callable:
         return loss, aux
 
     objective_with_scale.base_objective = objective
-    objective_with_scale.needs_epoch = sc.gps_weight > 0 and sc.gps_weight_schedule == "g2s_epoch"
+    objective_with_scale.needs_epoch = (
+        (sc.gps_weight > 0 and sc.gps_weight_schedule == "g2s_epoch")
+        or (sc.velocity_weight > 0 and sc.velocity_warmup_epochs > 0))
     return objective_with_scale

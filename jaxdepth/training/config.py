@@ -128,6 +128,8 @@ class PlanesConfig:
 class ScaleConfig:
     """Metric scale: velocity / GPS-to-scale supervision."""
     velocity_weight: float = 0.0       # PackNet velocity term (0.1 in the velocity configs)
+    velocity_warmup_epochs: int = 0    # > 0: velocity_warmup_weight in the first epochs
+    velocity_warmup_weight: float = 0.0
     gps_weight: float = 0.0            # G2S GPS-to-scale term
     gps_weight_schedule: str = "constant"  # constant | g2s_epoch (exp(epoch - num_epochs + 1))
     gps_drop_altitude: bool = False    # G2S on the horizontal distance only
@@ -313,9 +315,13 @@ def _validate_vdn(cfg: Config):
 
 def _validate_scale(cfg: Config):
     s = cfg.scale
-    for name in ("velocity_weight", "gps_weight"):
+    for name in ("velocity_weight", "gps_weight", "velocity_warmup_weight",
+                 "velocity_warmup_epochs"):
         if getattr(s, name) < 0:
             raise ConfigError(f"--{name}={getattr(s, name)}: must be >= 0")
+    if s.velocity_warmup_epochs > 0 and s.velocity_weight <= 0:
+        raise ConfigError(f"--velocity_warmup_epochs={s.velocity_warmup_epochs}: needs "
+                          "--velocity_weight > 0 (the weight after the warm-up)")
     if s.gps_weight_schedule not in ("constant", "g2s_epoch"):
         raise ConfigError(f"--gps_weight_schedule={s.gps_weight_schedule}: constant or g2s_epoch")
     if s.gps_weight > 0 and cfg.data.dataset == "kitti_odom":

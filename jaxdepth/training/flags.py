@@ -80,6 +80,9 @@ _HELP = {
     # metric scale (any method): velocity / GPS-to-scale terms on the pose translations
     "velocity_weight": "weight of PackNet's velocity term | ||t|| - |v| dt | (0 = off; 0.1 in "
                        "PackNet); needs oxts speed and timestamps",
+    "velocity_warmup_epochs": "the velocity term has --velocity_warmup_weight in the first "
+                              "this many epochs, --velocity_weight after (0 = constant)",
+    "velocity_warmup_weight": "the velocity term's weight during --velocity_warmup_epochs",
     "gps_weight": "weight of the G2S GPS-to-scale term (||G|| / ||t|| - 1)^2 (0 = off); needs "
                   "oxts GPS",
     "gps_weight_schedule": "G2S weight: constant | g2s_epoch (times exp(epoch - num_epochs + 1), "
