@@ -80,6 +80,7 @@ def test_overwrite_deletes_the_old_checkpoints_and_excludes_resume(tmp_path):
         for n in names:
             (run_dir / sub / n).mkdir(parents=True)
     (run_dir / "checkpoints" / "17").write_text("a file, not a step")
+    (run_dir / "tb").mkdir()
     assert ckpt_lib.saved_steps(str(run_dir)) == [200, 300]
     cfg = tiny_config(tmp_path, run_dir)
     with pytest.raises(ConfigError, match="exclude each other"):
@@ -88,7 +89,7 @@ def test_overwrite_deletes_the_old_checkpoints_and_excludes_resume(tmp_path):
     assert ckpt_lib.saved_steps(str(run_dir)) == [200, 300]
     loop.prepare_run_dir(replace(cfg, run=dict(overwrite=True)))
     assert ckpt_lib.saved_steps(str(run_dir)) == []
-    assert not (run_dir / "checkpoints").exists() and not (run_dir / "best").exists()
+    assert not any((run_dir / d).exists() for d in ("checkpoints", "best", "tb"))
     loop.prepare_run_dir(cfg)  # an empty run_dir needs neither flag
 
 

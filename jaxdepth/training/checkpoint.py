@@ -92,9 +92,11 @@ def saved_steps(run_dir: str) -> list[int]:
     return sorted(steps)
 
 
-def clear_run_checkpoints(run_dir: str):
-    """Deletes ``<run_dir>/checkpoints`` and ``<run_dir>/best`` (--overwrite)."""
-    for sub in ("checkpoints", "best"):
+def clear_run(run_dir: str):
+    """Deletes ``<run_dir>/checkpoints``, ``best`` and ``tb`` (--overwrite: the old run's
+    steps would outrank the new ones in the keep-N pruning, and its curves would mix with
+    theirs)."""
+    for sub in ("checkpoints", "best", "tb"):
         shutil.rmtree(os.path.join(run_dir, sub), ignore_errors=True)
 
 

@@ -64,8 +64,8 @@ _HELP = {
     "run_dir": "run directory: checkpoints, logs, effective flags",
     "seed": "random seed (initialisation, data order, augmentation, noise)",
     "resume": "resume from the latest checkpoint in --run_dir",
-    "overwrite": "start over in a --run_dir that already holds checkpoints (deletes them); "
-                 "without it (or --resume) such a run_dir is refused",
+    "overwrite": "start over in a --run_dir that already holds checkpoints (deletes them and "
+                 "its tensorboard logs); without it (or --resume) such a run_dir is refused",
     "log_every": "steps between scalar logs",
     "image_every": "steps between image logs",
     "val_every": "steps between validation passes (0 = never)",

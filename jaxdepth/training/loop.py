@@ -59,8 +59,8 @@ def write_run_files(cfg: Config, flags_text: str | None = None):
 
 def prepare_run_dir(cfg: Config, is_main: bool = True):
     """A run_dir holding checkpoints is continued only with --resume and restarted only with
-    --overwrite (which deletes them); otherwise a ConfigError names both, before anything in
-    it is written."""
+    --overwrite (which deletes them and the old logs); otherwise a ConfigError names both,
+    before anything in it is written."""
     run = cfg.run
     if run.resume and run.overwrite:
         raise ConfigError("--resume and --overwrite exclude each other")
@@ -70,11 +70,11 @@ def prepare_run_dir(cfg: Config, is_main: bool = True):
     if not run.overwrite:
         raise ConfigError(
             f"--run_dir={run.run_dir} already holds checkpoints (steps {steps[0]}..{steps[-1]}): "
-            "pass --resume to continue that run, --overwrite to start over (deletes them), "
-            "or choose another --run_dir")
+            "pass --resume to continue that run, --overwrite to start over (deletes them "
+            "and its tensorboard logs), or choose another --run_dir")
     if is_main:
-        ckpt_lib.clear_run_checkpoints(run.run_dir)
-        print(f"--overwrite: deleted the checkpoints of {run.run_dir}")
+        ckpt_lib.clear_run(run.run_dir)
+        print(f"--overwrite: deleted the checkpoints and logs of {run.run_dir}")
 
 
 def train(cfg: Config, flags_text: str | None = None) -> dict:
