@@ -149,15 +149,18 @@ def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0, groups=None,
     sums = {g: {k: 0.0 for k in keys + ["depth"]} for g in groups}
     counts = {g: 0 for g in groups}
     wins, both = 0, 0
+    per_image = []  # (normalised uncertainty, gt, {group: valid pixels of it}) for by_depth
     for i, (mat, gt) in enumerate(zip(maps["material"], maps["depth_gt"])):
+        gt = np.asarray(gt)
         valid = (gt > 0) & (gt < max_depth)
         if not valid.any():
             continue
         normed = {k: np.asarray(maps[k][i], np.float64) /
                   max(float(np.median(np.asarray(maps[k][i])[valid])), 1e-30) for k in keys}
+        masks = {g: valid & np.isin(mat, ids) for g, ids in groups.items()}
+        per_image.append((normed["uncertainty"], gt, masks))
         image_means = {}
-        for g, ids in groups.items():
-            sel = valid & np.isin(mat, ids)
+        for g, sel in masks.items():
             n = int(sel.sum())
             if not n:
                 continue
@@ -176,26 +179,21 @@ def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0, groups=None,
         out[g] = {"pixels": counts[g], "mean_depth": sums[g]["depth"] / n,
                   **{k: sums[g][k] / n for k in keys}}
     out["paired"] = {"images": both, "fraction_textureless_higher": wins / max(both, 1)}
-    out["by_depth"] = _by_depth(maps, groups, max_depth, depth_bins, min_pixels)
+    out["by_depth"] = _by_depth(per_image, list(groups), depth_bins, min_pixels)
     return out
 
 
-def _by_depth(maps, groups, max_depth, depth_bins, min_pixels):
-    names = list(groups)
+def _by_depth(per_image, names, depth_bins, min_pixels):
+    """The 'by_depth' rows from the per-image normalised maps of `uncertainty_by_material`."""
     rows = []
     for lo, hi in depth_bins:
         means = {g: [] for g in names}
         wins = both = 0
-        for mat, gt, unc in zip(maps["material"], maps["depth_gt"], maps["uncertainty"]):
-            gt = np.asarray(gt)
-            valid = (gt > 0) & (gt < max_depth)
-            if not valid.any():
-                continue
-            u = np.asarray(unc, np.float64) / max(float(np.median(np.asarray(unc)[valid])), 1e-30)
-            in_bin = valid & (gt >= lo) & (gt < hi)
+        for u, gt, masks in per_image:
+            in_bin = (gt >= lo) & (gt < hi)
             image = {}
             for g in names:
-                sel = in_bin & np.isin(mat, groups[g])
+                sel = in_bin & masks[g]
                 if int(sel.sum()) >= min_pixels:
                     image[g] = float(u[sel].mean())
                     means[g].append(image[g])

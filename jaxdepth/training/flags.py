@@ -44,9 +44,9 @@ _HELP = {
     "max_depth": "maximum depth of the disparity range (m)",
     "pose_source": "net: poses from the pose network | gt: the dataset's ground-truth poses "
                    "(ScanNet protocol; KITTI from oxts), no pose network is built",
-    "init_depth": "monodepth2 / vdn: initialise the disparity (location) heads' bias so that a fresh network "
-                  "predicts about this depth (metres; 0 = Monodepth2's initialisation, where "
-                  "the sigmoid starts at 0.5, i.e. about 2 min_depth)",
+    "init_depth": "monodepth2 / vdn: initialise the disparity (location) heads' bias so that "
+                  "a fresh network predicts about this depth (metres; 0 = Monodepth2's "
+                  "initialisation, where the sigmoid starts at 0.5, i.e. about 2 min_depth)",
     "method": "training objective: monodepth2",
     "ssim_alpha": "SSIM weight in the photometric error (0 = L1 only)",
     "disparity_smoothness": "edge-aware smoothness weight",
