@@ -4,8 +4,8 @@ benchmark, a summary, and one JSON file per benchmark.
   .venv/bin/python benchmarks/run.py [--quick] [--only NAME ...] [--out DIR]
       [--cache DIR] [--args NAME="--flag value ..."]
 
-Benchmarks (in run order): truncnorm, vdn_hotpath, train_step, inference, tsdf, loader,
-mesh_metrics. `--quick` runs every one at small shapes (minutes, not the numbers to
+Benchmarks (in run order): truncnorm, vdn_hotpath, train_step, inference, tsdf, manydepth,
+profile, loader, mesh_metrics. `--quick` runs every one at small shapes (minutes, not the numbers to
 report). Output: `<out>/<name>.json` per benchmark (default benchmarks/results/; versions,
 device, XLA_FLAGS, shapes, medians with min / max, compile time, peak RSS) and
 `<out>/run.json` (the summary, with every table as markdown under "markdown" for
@@ -40,6 +40,7 @@ SUITE = {
     "inference": ("bench_inference.py", [], [], 1200),
     "tsdf": ("bench_tsdf.py", [], [], 900),
     "manydepth": ("bench_manydepth.py", [], [], 3600),
+    "profile": ("profile_step.py", [], [], 3600),
     "loader": ("bench_loader.py", ["--frames", "10", "--threads", "1,2", "--batch", "2"], [],
                1200),
     "mesh_metrics": ("bench_mesh_metrics.py", ["--points", "5000", "--trimesh_points", "50",

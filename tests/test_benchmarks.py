@@ -26,3 +26,32 @@ def test_run_quick_writes_json(tmp_path):
     assert [b["benchmark"] for b in summary["benchmarks"]] == ["inference", "tsdf"]
     assert all(b["ok"] and b["peak_rss_bytes"] > 0 for b in summary["benchmarks"])
     assert "### tsdf" in summary["markdown"]
+
+
+def test_profile_breakdown_attributes_thunks_to_their_operations(tmp_path):
+    """benchmarks/profile_step.py's trace parsing on a tiny jitted function with one
+    convolution and one gather: every traced thunk is matched to its HLO instruction, the
+    kinds found include both, and the shares add up to one."""
+    import jax
+    import jax.numpy as jnp
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import profile_step
+
+    def f(x, w, idx):
+        y = jax.lax.conv_general_dilated(x, w, (1, 1), "SAME",
+                                         dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return jnp.take(y.reshape(-1), idx).sum()
+
+    x = jnp.ones((1, 64, 64, 8))
+    w = jnp.ones((3, 3, 8, 16))
+    idx = jnp.arange(0, 64 * 64 * 16, 7)
+    compiled = jax.jit(f).lower(x, w, idx).compile()
+    res = profile_step.profile_compiled(compiled, lambda: compiled(x, w, idx), 2,
+                                        str(tmp_path / "trace"))
+    assert res["num_thunk_events"] > 0 and res["unmatched_fraction"] < 0.05
+    kinds = {r["name"] for r in res["kind"]}
+    assert {"convolution", "gather"} <= kinds, kinds
+    for key in ("kind", "phase", "component"):
+        assert abs(sum(r["fraction"] for r in res[key]) - 1.0) < 1e-6
+    assert {r["name"] for r in res["phase"]} <= {"forward", "?"}
