@@ -163,6 +163,23 @@ def child(args):
     common.child_result({"row": row, "env": common.environment()})
 
 
+def add_child_arguments(ap):
+    """The hidden arguments the parent passes to each configuration's child process."""
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--config", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--height", type=int, default=192, help=argparse.SUPPRESS)
+    ap.add_argument("--width", type=int, default=640, help=argparse.SUPPRESS)
+
+
+def select_configs(spec, default):
+    """--configs 'method:batch,...' (or the default list), each method checked."""
+    configs = spec.split(",") if spec else list(default)
+    for c in configs:
+        if c.split(":")[0] not in METHODS:
+            raise SystemExit(f"--configs: unknown method in {c!r} (use {', '.join(METHODS)})")
+    return configs
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="64x192, batch 1 and 2")
@@ -176,22 +193,16 @@ def main(argv=None):
     ap.add_argument("--timeout_s", type=float, default=1200.0, help="per configuration")
     ap.add_argument("--real_init", action="store_true",
                     help="initialise with step.init_state (compiles model.init: slow)")
-    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--config", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--height", type=int, default=192, help=argparse.SUPPRESS)
-    ap.add_argument("--width", type=int, default=640, help=argparse.SUPPRESS)
+    add_child_arguments(ap)
     args = ap.parse_args(argv)
     if args.child:
         return child(args)
 
     t_start = time.perf_counter()
     h, w = (64, 192) if args.quick else (192, 640)
-    configs = args.configs.split(",") if args.configs else (QUICK if args.quick else FULL)
+    configs = select_configs(args.configs, QUICK if args.quick else FULL)
     if args.skip_batch12:
         configs = [c for c in configs if not c.endswith(":12")]
-    for c in configs:
-        if c.split(":")[0] not in METHODS:
-            raise SystemExit(f"--configs: unknown method in {c!r} (use {', '.join(METHODS)})")
     repeats = args.repeats or (3 if args.quick else 5)
     rows, env, notes = [], None, []
     for c in configs:

@@ -34,6 +34,7 @@ import sys
 import tempfile
 import time
 
+import bench_train_step as bts
 import common
 
 QUICK = ["monodepth2:1"]
@@ -256,7 +257,6 @@ def child(args):
     common.setup_jax()
     import jax
 
-    import bench_train_step as bts
     from jaxdepth.training import methods, step
 
     label, batch_size = args.config.split(":")
@@ -302,22 +302,14 @@ def main(argv=None):
     ap.add_argument("--trace_dir", default=None,
                     help="where the xplane traces are kept (default: a temporary folder)")
     ap.add_argument("--timeout_s", type=float, default=1800.0, help="per configuration")
-    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--config", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--height", type=int, default=192, help=argparse.SUPPRESS)
-    ap.add_argument("--width", type=int, default=640, help=argparse.SUPPRESS)
+    bts.add_child_arguments(ap)
     args = ap.parse_args(argv)
     if args.child:
         return child(args)
 
-    import bench_train_step as bts
-
     t_start = time.perf_counter()
     h, w = (64, 192) if args.quick else (192, 640)
-    configs = args.configs.split(",") if args.configs else (QUICK if args.quick else FULL)
-    for c in configs:
-        if c.split(":")[0] not in bts.METHODS:
-            raise SystemExit(f"--configs: unknown method in {c!r} (use {', '.join(bts.METHODS)})")
+    configs = bts.select_configs(args.configs, QUICK if args.quick else FULL)
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="jaxdepth_profile_")
     rows, env, md = [], None, []
     for c in configs:
