@@ -38,13 +38,18 @@ def test_all_flagfiles_parse_and_synthetic_variants_share_the_demo_budget():
     for name in ("synthetic_velocity.flags", "synthetic_g2s.flags", "synthetic_multiframe.flags",
                  "synthetic_planes.flags", "synthetic_vdn.flags"):
         for group, field in same:
-            if (name, field) == ("synthetic_velocity.flags", "num_epochs"):
-                continue   # the one documented exception, checked below
+            if (name, field) in (("synthetic_velocity.flags", "num_epochs"),
+                                 ("synthetic_vdn.flags", "learning_rate")):
+                continue   # the documented exceptions, checked below
             assert cfgs[name][group][field] == demo[group][field], (name, field)
     assert cfgs["synthetic_velocity.flags"]["scale"]["velocity_weight"] == 0.1
     # The velocity run needs 30 epochs to become metric (the config's comment); its plain
     # comparison run is the demo with --num_epochs=30.
     assert cfgs["synthetic_velocity.flags"]["optim"]["num_epochs"] == 30
+    # The VampPrior trains only at the paper's 1e-4 here; the fixed prior keeps the demo's.
+    assert cfgs["synthetic_vdn.flags"]["optim"]["learning_rate"] == 1e-4
+    assert (cfgs["synthetic_vdn_fixed_prior.flags"]["optim"]["learning_rate"]
+            == demo["optim"]["learning_rate"])
     assert cfgs["synthetic_g2s.flags"]["scale"]["gps_weight_schedule"] == "g2s_epoch"
     assert cfgs["kitti_g2s.flags"]["scale"]["gps_weight_schedule"] == "g2s_epoch"
     assert cfgs["synthetic_multiframe.flags"]["multiframe"]["freeze_teacher_epoch"] == 20
