@@ -40,7 +40,7 @@ import common
 QUICK = ["monodepth2:1"]
 FULL = ["monodepth2:1", "monodepth2:4", "vdn_fixed_remat:1"]
 # Thunk-executor bookkeeping on the worker threads, not work.
-_WRAPPERS = ("ThunkExecutor::", "SlinkyThreadPool::", "Await", "wait for completion")
+_WRAPPERS = ("ThunkExecutor::", "SlinkyThreadPool::")
 KIND_ORDER = ["convolution", "dot", "scatter", "gather", "pooling", "reduce",
               "transpose/copy", "elementwise", "while", "other"]
 
@@ -111,7 +111,7 @@ def parse_hlo(text):
                             r"\{?%?([\w.\-]+)", rhs)
         op_name = re.search(r'op_name="([^"]*)"', rhs)
         frame = re.search(r"stack_frame_id=(\d+)", rhs)
-        instrs[name] = {"opcode": opcode, "calls": called, "computation": current,
+        instrs[name] = {"opcode": opcode, "calls": called,
                         "op_name": op_name.group(1) if op_name else "",
                         "frame": int(frame.group(1)) if frame else None}
         comps[current].add(opcode)
