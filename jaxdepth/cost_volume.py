@@ -5,11 +5,13 @@ at D fronto-parallel depth hypotheses, spaced linearly in depth between adaptive
 
     cost[b, y, x, d] = mean_c | f_t[b, y, x, c] - f_l(warp_d(x, y))[b, c] |
 
-A sample is valid when its projection lies in front of the lookup camera and at least
-`border` pixels inside the lookup feature map (ManyDepth's 2-pixel border mask); invalid
-entries take the largest valid cost of their pixel, and a pixel with no valid sample at all
-(a zeroed "missing frame" pose) has an all-zero, empty cost vector. `observed` flags the
-pixels whose every hypothesis is valid ("fully observed").
+A sample is valid when its target pixel lies at least `border` pixels inside the target map,
+and its projection lies in front of the lookup camera with x in [border, w - border] and y in
+[border, h - border] of the lookup map (ManyDepth's 2-pixel border masks, whose upper bound is
+one pixel looser than the lower); invalid entries take the largest valid cost of their pixel,
+and a pixel with no valid sample at all (a zeroed "missing frame" pose, a target border
+pixel) has an all-zero, empty cost vector. `observed` flags the pixels whose every hypothesis
+is valid ("fully observed").
 
 Pure jnp, works under `jit`, `vmap` and `grad`; conventions as `jaxdepth.geometry` (NHWC,
 pixel centres at integers, `T` maps target-camera points into the lookup camera).
@@ -80,7 +82,8 @@ def sweep_coordinates(depths, K, T, height: int, width: int):
 def _matching_cost(target_feats, lookup_feats, coords):
     """One hypothesis: (B, h, w, C), (B, h, w, C), (B, h, w, 2) -> (B, h, w) channel-mean L1.
 
-    Rematerialised in the backward pass: storing the warped (B, h, w, C) features of all D
+    Rematerialised in the backward pass, for callers that differentiate the volume (the
+    ManyDepth network does not): storing the warped (B, h, w, C) features of all D
     hypotheses would cost D times the feature map (2 GB at 640x192, batch 12, D = 96).
     """
     warped = geometry.bilinear_sample(lookup_feats, coords)
@@ -97,7 +100,7 @@ def build_cost_volume(target_feats, lookup_feats, K, T, depths,
     K:            (B, 3, 3) intrinsics of the (h, w) feature maps (`scale_intrinsics`).
     T:            (B, 4, 4) target camera -> lookup camera; all zeros gives an empty volume.
     depths:       (B, D) hypotheses (`depth_hypotheses`).
-    border:       samples closer than this many pixels to the lookup map's edge are invalid.
+    border:       the border masks' width in pixels (module docstring).
     Returns a `CostVolume` with cost (B, h, w, D) and observed (B, h, w, 1).
 
     Bilinear sampling clamps to the border, but every valid sample lies >= border >= 0
@@ -112,10 +115,15 @@ def build_cost_volume(target_feats, lookup_feats, K, T, depths,
     lookup_feats = jax.lax.stop_gradient(lookup_feats)
     coords, z = sweep_coordinates(depths, K, T, h, w)
     cost_fn = jax.checkpoint(_matching_cost)
-    cost = jax.vmap(cost_fn, in_axes=(None, None, 0))(target_feats, lookup_feats, coords)
+    # One hypothesis at a time (a scan): the warped (B, h, w, C) map of one hypothesis stays
+    # in cache, where a vmap over all D writes and re-reads D of them (5.6x slower on CPU
+    # at 640x192, D = 96; identical values).
+    cost = jax.lax.map(lambda c: cost_fn(target_feats, lookup_feats, c), coords)
     x, y = coords[..., 0], coords[..., 1]
-    valid = ((x >= border) & (x <= w - 1 - border) & (y >= border) & (y <= h - 1 - border)
-             & (z[..., 0] > 0))
+    ty, tx = jnp.arange(h)[:, None], jnp.arange(w)[None, :]
+    inner = (tx >= border) & (tx <= w - 1 - border) & (ty >= border) & (ty <= h - 1 - border)
+    valid = ((x >= border) & (x <= w - border) & (y >= border) & (y <= h - border)
+             & (z[..., 0] > 0) & inner)
     cost = jnp.moveaxis(cost, 0, -1)      # (B, h, w, D)
     valid = jnp.moveaxis(valid, 0, -1)
     # -inf would leak into the gradient of an all-invalid pixel's max; 0 is below every cost.

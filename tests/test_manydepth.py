@@ -116,6 +116,8 @@ def _brute_force_volume(ft, fl, K, T, depths, border):
         for k in range(d_n):
             for y in range(h):
                 for x in range(w):
+                    if not (border <= x <= w - 1 - border and border <= y <= h - 1 - border):
+                        continue  # target border pixel: ManyDepth's mask of the current map
                     p = depths[i, k] * Kinv[i] @ np.array([x, y, 1.0])
                     q = T[i, :3, :3] @ p + T[i, :3, 3]
                     pix = K[i] @ q
@@ -123,7 +125,7 @@ def _brute_force_volume(ft, fl, K, T, depths, border):
                     if z <= 0:
                         continue
                     xs, ys = pix[0] / z, pix[1] / z
-                    if not (border <= xs <= w - 1 - border and border <= ys <= h - 1 - border):
+                    if not (border <= xs <= w - border and border <= ys <= h - border):
                         continue
                     warped = [ndimage.map_coordinates(fl[i, ..., ch], [[ys], [xs]], order=1)[0]
                               for ch in range(c)]
@@ -141,7 +143,9 @@ def test_cost_volume_matches_a_brute_force_loop_and_a_zero_pose_is_empty():
     ft = rng.random((b, h, w, c))
     fl = rng.random((b, h, w, c))
     K = _K(6.0, 5.0, 4.0, 2.5, b)
-    T = _translation(np.array([[0.3, -0.1, 0.2], [-0.5, 0.2, -0.3]]), b)
+    # (0.31, not 0.3: a sample of 0.3 lands exactly on the border, x = 8.0, where float32
+    # and float64 round to different sides)
+    T = _translation(np.array([[0.31, -0.1, 0.2], [-0.5, 0.2, -0.3]]), b)
     angle = 0.1
     T[1, :3, :3] = [[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0,
                                                                    np.cos(angle)]]
@@ -154,6 +158,67 @@ def test_cost_volume_matches_a_brute_force_loop_and_a_zero_pose_is_empty():
     assert 0 < want_obs.sum() < want_obs.size  # both cases occur
     empty = cv.build_cost_volume(f32(ft), f32(fl), f32(K), jnp.zeros((b, 4, 4)), f32(depths))
     assert float(jnp.abs(empty.cost).max()) == 0.0 and not bool(empty.observed.any())
+
+
+def _matching_encoder(num_bins=8, seed=0):
+    """A MatchingEncoder at the tiny training size with the feature half of reduce_conv's
+    kernel zeroed, so that layers 2-4 see the target only through the cost volume."""
+    enc = mdn.MatchingEncoder(num_layers=18, num_depth_bins=num_bins)
+    rng = np.random.default_rng(seed)
+    target = jnp.asarray(rng.random((1, HEIGHT, WIDTH, 3)), jnp.float32)
+    lookup = jnp.asarray(rng.random((1, HEIGHT, WIDTH, 3)), jnp.float32)
+    K = jnp.asarray(_K(0.58 * WIDTH, 1.92 * HEIGHT, 0.5 * WIDTH, 0.5 * HEIGHT), jnp.float32)
+    v = enc.init(jax.random.key(seed), target, lookup, K, jnp.eye(4)[None], 1.0, 10.0,
+                 train=False)
+    kernel = v["params"]["reduce_conv"]["kernel"]
+    ch = kernel.shape[2] - num_bins
+    params = {**v["params"], "reduce_conv": {**v["params"]["reduce_conv"],
+                                             "kernel": kernel.at[:, :, :ch].set(0.0)}}
+    return enc, {**v, "params": params}, target, lookup, K
+
+
+def _run_encoder(enc, v, target, lookup, K, T):
+    feats, volume, _ = enc.apply(v, target, lookup, K, T, 1.0, 10.0, train=False)
+    return feats, volume
+
+
+def test_matching_encoder_learns_nothing_through_the_cost_volume():
+    """The reference builds the cost volume under no_grad: with reduce_conv's feature input
+    zeroed, layers 2-4 still depend on the target image (through the cost) but their
+    gradient with respect to it is exactly zero."""
+    enc, v, target, lookup, K = _matching_encoder()
+    T = jnp.asarray(_translation(np.array([0.05, 0.0, 0.3])), jnp.float32)
+
+    def deep(img):
+        feats, _ = _run_encoder(enc, v, img, lookup, K, T)
+        return sum(jnp.sum(f) for f in feats[2:])
+
+    other = target[:, ::-1]
+    assert abs(float(deep(other)) - float(deep(target))) > 1e-3 * abs(float(deep(target)))
+    g = jax.grad(deep)(target)
+    assert float(jnp.abs(g).max()) == 0.0
+    # the skips (conv1 and layer1 of the target) do carry the gradient
+    shallow = jax.grad(lambda img: jnp.sum(_run_encoder(enc, v, img, lookup, K, T)[0][1]))
+    assert float(jnp.abs(shallow(target)).max()) > 0.0
+
+
+def test_matching_encoder_zeroes_the_cost_at_pixels_not_fully_observed():
+    """A sideways motion that pushes the nearest hypotheses off the map for every pixel
+    leaves no pixel fully observed, though the far hypotheses have valid samples: the
+    features then do not depend on the lookup image at all. Under a small forward motion
+    (most pixels fully observed) they do."""
+    enc, v, target, lookup, K = _matching_encoder()
+    other = lookup[:, ::-1]
+    side = jnp.asarray(_translation(np.array([2.0, 0.0, 0.0])), jnp.float32)
+    _, vol = _run_encoder(enc, v, target, lookup, K, side)
+    cost = np.asarray(vol.cost)
+    assert not bool(vol.observed.any()) and np.ptp(cost, axis=-1).max() > 0.0
+    for T, depends in ((side, False),
+                       (jnp.asarray(_translation(np.array([0.0, 0.0, 0.05])), jnp.float32),
+                        True)):
+        a = _run_encoder(enc, v, target, lookup, K, T)[0][2]
+        b = _run_encoder(enc, v, target, other, K, T)[0][2]
+        assert bool(jnp.any(a != b)) == depends
 
 
 def test_feature_intrinsics_put_stride_4_pixel_k_on_image_pixel_4k():
@@ -237,10 +302,32 @@ def test_augmented_samples_get_no_multi_frame_reprojection_loss(mode):
         _multi_reprojection(plain, batch, scales))
 
 
+def test_consistency_term_is_averaged_over_all_pixels_not_over_the_mask():
+    """The reference's consistency loss is mean(|D - D_teacher| * M) over every pixel; with
+    one sample augmented (M = 1 on it) and one not (M = 0 where the argmin agrees), the
+    mask-normalised mean would be about twice as large."""
+    from jaxdepth import geometry
+
+    out, batch, scales = _fake_outputs_and_batch([mdn.LOOKUP_STATIC, mdn.LOOKUP_REAL])
+    aux = md_obj.manydepth_loss(out, batch, jax.random.key(0), frame_ids=(0, -1, 1),
+                                scales=scales)[1]
+    h, w = batch.images.shape[2:4]
+    mask = np.asarray(md_obj.multi_frame_mask(out, h, w))
+    assert 0.3 < mask.mean() < 0.9
+    want = []
+    for d, t in zip(out.disps, out.teacher_disps):
+        depth = np.asarray(geometry.disp_to_depth(md2_obj.upsample_to(d, h, w), 0.1, 100.0)[1])
+        tdepth = np.asarray(geometry.disp_to_depth(md2_obj.upsample_to(t, h, w), 0.1,
+                                                   100.0)[1])
+        want.append(np.mean(np.abs(depth - tdepth) * mask))
+    np.testing.assert_allclose(float(aux["consistency"]), np.mean(want), rtol=1e-5)
+
+
 def test_multi_pose_gradient_off_leaves_only_the_teachers_pose_gradient():
-    """With multi_pose_gradient=False the pose gradient of the whole loss equals that of the
-    teacher's Monodepth2 loss alone; with the default it differs by the multi-frame warp's
-    gradient (nonzero), and the loss value is the same either way."""
+    """With multi_pose_gradient=False (the default, as the reference detaches the poses in
+    the multi-frame warp) the pose gradient of the whole loss equals that of the teacher's
+    Monodepth2 loss alone; with True it differs by the multi-frame warp's gradient (nonzero),
+    and the loss value is the same either way."""
     out, batch, scales = _fake_outputs_and_batch([mdn.LOOKUP_REAL, mdn.LOOKUP_REAL])
     key = jax.random.key(0)
     ids = (0, -1, 1)
@@ -254,12 +341,12 @@ def test_multi_pose_gradient_off_leaves_only_the_teachers_pose_gradient():
         return md2_obj.monodepth2_loss(o, batch, key, frame_ids=ids, scales=scales)[0]
 
     t = out.translation
-    g_off = jax.grad(functools.partial(loss, multi_pose_gradient=False))(t)
-    g_on = jax.grad(loss)(t)
+    g_off = jax.grad(loss)(t)
+    g_on = jax.grad(functools.partial(loss, multi_pose_gradient=True))(t)
     g_teacher = jax.grad(teacher)(t)
     np.testing.assert_allclose(np.asarray(g_off), np.asarray(g_teacher), rtol=1e-5, atol=1e-8)
     assert float(jnp.abs(g_on - g_teacher).max()) > 1e-4 * float(jnp.abs(g_teacher).max())
-    assert float(loss(t, multi_pose_gradient=False)) == float(loss(t))
+    assert float(loss(t, multi_pose_gradient=True)) == float(loss(t))
 
 
 def test_lookup_augmentation_frequencies():
@@ -430,6 +517,23 @@ def test_freeze_after_zeroes_only_the_frozen_groups_from_the_given_update():
     assert seen == [(3, 2, 2), (3, 2, 2), (0, 0, 2), (0, 0, 2)]
 
 
+def test_cost_volume_rows_keep_only_fully_observed_pixels_of_two_frame_images():
+    """A (2, 4) argmin / observed map on an (4, 8) ground truth: each 1/4-resolution pixel
+    covers a 2 x 2 block; unobserved blocks lose their ground truth, fallback lines (None)
+    are skipped, the argmin is repeated blockwise, the fraction is the observed share."""
+    from jaxdepth.training import multiframe_eval as mfe
+
+    gt = np.arange(1.0, 33.0, dtype=np.float32).reshape(4, 8)
+    argmin = np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]], np.float32)
+    observed = np.array([[True, False, True, True], [False, True, True, True]])
+    idx, masked, argmins, frac = mfe.cost_volume_ground_truth(
+        [gt, gt], [None, (argmin, observed)])
+    assert idx == [1] and frac == 0.75
+    want = gt * np.kron(observed, np.ones((2, 2)))
+    np.testing.assert_array_equal(masked[0], want)
+    np.testing.assert_array_equal(argmins[0], np.kron(argmin, np.ones((2, 2))))
+
+
 @pytest.mark.slow
 def test_cli_train_resume_evaluate_multiframe_and_infer_a_pair(tmp_path):
     """bin/train.py (2 steps, resumed to 3: the depth range comes back from the checkpoint),
@@ -464,6 +568,7 @@ def test_cli_train_resume_evaluate_multiframe_and_infer_a_pair(tmp_path):
                f"--data_path={root}", f"--split_file={test}", "--multiframe"])
     n = len([ln for ln in test.read_text().splitlines() if ln.strip()])
     assert f"{n - 1} images with their previous frame, 1 at a sequence start" in out, out
+    assert "cost-volume argmin, observed pixels (median)" in out and "same pixels" in out, out
     frames = sorted((root / test.read_text().split()[0] / "image_02" / "data").iterdir())
     out = run([sys.executable, "bin/infer.py", frames[0], frames[1], f"--checkpoint={run_dir}",
                f"--output_dir={tmp_path / 'pred'}"])

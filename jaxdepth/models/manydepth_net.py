@@ -71,7 +71,10 @@ class MatchingEncoder(nn.Module):
       target -> lookup camera; min_depth, max_depth: scalars (the adaptive range).
     Returns (features, volume, depths): the 5 maps Monodepth2's decoder takes (the 1/4 skip
     is layer1's output before fusion, as the reference), the `CostVolume` and the (B, D)
-    hypotheses. The lookup frame runs through conv1 .. layer1 in its own call, before the
+    hypotheses. As in the reference, the cost volume is a constant (built from
+    stop_gradient features: the encoder learns through reduce_conv's feature input and the
+    skips, never through the matching), and reduce_conv sees it zeroed at the pixels that
+    are not fully observed (`CostVolume.observed`); the argmin depth is taken before that. The lookup frame runs through conv1 .. layer1 in its own call, before the
     target, so each is normalised by its own batch statistics in train mode and no gradient
     reaches the encoder through it; BatchNorm running statistics of those layers are updated
     twice per step (lookup, then target), as the pose encoder's are.
@@ -110,9 +113,10 @@ class MatchingEncoder(nn.Module):
         lo = jnp.broadcast_to(jnp.asarray(min_depth, jnp.float32), (b,))
         hi = jnp.broadcast_to(jnp.asarray(max_depth, jnp.float32), (b,))
         depths = cv.depth_hypotheses(lo, hi, self.num_depth_bins)
-        volume = cv.build_cost_volume(feats, lookup_feats, cv.scale_intrinsics(K), T, depths,
-                                      self.border)
-        x = nn.relu(self.reduce_conv(jnp.concatenate([feats, volume.cost], axis=-1)))
+        volume = cv.build_cost_volume(jax.lax.stop_gradient(feats), lookup_feats,
+                                      cv.scale_intrinsics(K), T, depths, self.border)
+        cost = volume.cost * volume.observed.astype(volume.cost.dtype)
+        x = nn.relu(self.reduce_conv(jnp.concatenate([feats, cost], axis=-1)))
         out = [x0, feats]
         for layer in (self.layer2, self.layer3, self.layer4):
             for blk in layer:

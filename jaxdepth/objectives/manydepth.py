@@ -7,8 +7,8 @@ batch -> (loss, aux).
   mean over all pixels), with the shared pose network.
 * L_multi, per scale s (the multi-frame disparity upsampled to full resolution, as
   Monodepth2), averaged over scales:
-    - consistency: mean over the consistency mask M of |D_s - stop_gradient(D_teacher,s)|,
-      M = pixels where the cost volume's argmin depth and the teacher's scale-0 depth differ
+    - consistency: |D_s - stop_gradient(D_teacher,s)| on the consistency mask M, averaged over
+      all pixels (the reference's mean, not normalised by the mask), M = pixels where the cost volume's argmin depth and the teacher's scale-0 depth differ
       by >= 100 % relative in either direction (max / min >= 2), or the cost volume is not
       fully observed, or the sample's lookup frame was augmented (static camera / missing
       frame);
@@ -16,10 +16,10 @@ batch -> (loss, aux).
       complement of M (no identity automask there: the consistency mask replaces it),
       normalised by the mask sum (ManyDepth's denominator, sum(L m) / (sum(m) + 1e-7));
     - edge-aware smoothness, as Monodepth2, weight disparity_smoothness / 2^s.
-  The poses in L_multi's warp are the pose network's, with their gradient (the reference);
-  `multi_pose_gradient=False` makes them constants there, so the pose network learns from the
-  teacher's loss only (from random weights the multi-frame loss otherwise pulls the shared
-  pose's scale down before the teacher has learnt it).
+  The poses in L_multi's warp are the pose network's as constants (stop_gradient; the
+  reference detaches them there), so the pose network learns from the teacher's loss only;
+  `multi_pose_gradient=True` lets L_multi train it too (from random weights that pulls the
+  shared pose's scale down before the teacher has learnt it: teacher abs_rel 0.448).
   The 1/4-resolution masks are brought to full resolution by nearest-neighbour repetition.
 """
 from __future__ import annotations
@@ -89,7 +89,7 @@ def multi_frame_terms(disps, teacher_disps, mask, batch, T, *, scales, min_depth
         errs = md2.reprojection_errors(images, depth, batch.K, T, ssim_alpha)
         per_pixel = jnp.min(errs, axis=-1, keepdims=True)
         reproj = masked_mean(per_pixel, trusted)
-        cons = masked_mean(jnp.abs(depth - jax.lax.stop_gradient(tdepth)), mask)
+        cons = jnp.mean(jnp.abs(depth - jax.lax.stop_gradient(tdepth)) * mask)
         smooth = photometric.smoothness(photometric.normalize_disparity(disp_s),
                                         md2.scale_image(batch, s))
         reproj_terms.append(reproj)
@@ -103,7 +103,7 @@ def multi_frame_terms(disps, teacher_disps, mask, batch, T, *, scales, min_depth
 
 def manydepth_loss(outputs, batch, key, *, frame_ids: Sequence[int], scales, min_depth=0.1,
                    max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3, automask=True,
-                   identity_noise=1e-5, consistency_weight=1.0, multi_pose_gradient=True):
+                   identity_noise=1e-5, consistency_weight=1.0, multi_pose_gradient=False):
     """ManyDepth's training loss (module docstring). Returns (loss, aux dict of scalars)."""
     teacher_out = md2.DepthPoseOutputs(outputs.teacher_disps, outputs.axisangle,
                                        outputs.translation)

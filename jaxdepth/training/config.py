@@ -147,7 +147,7 @@ class MultiFrameConfig:
     missing_frame_prob: float = 0.25   # per sample: lookup pose zeroed (empty cost volume)
     freeze_teacher_epoch: int = 15     # teacher, pose net and depth range frozen from here
     consistency_weight: float = 1.0    # L1 to the single-frame teacher on untrusted pixels
-    multi_pose_gradient: bool = True   # the multi-frame loss also trains the pose network
+    multi_pose_gradient: bool = False  # true: the multi-frame loss also trains the pose net
 
 
 @dataclass(frozen=True)

@@ -103,11 +103,12 @@ def format_table(rows: Dict[str, Dict], title: str = "") -> str:
     the mean and relative spread of the per-image scale ratio median(gt) / median(pred),
     measured before any scaling (about 1 for a metric model), where the rows have it."""
     ratio = any("scale_ratio_mean" in r for r in rows.values())
-    head = f"{'':28s}" + "".join(f"{m:>10s}" for m in METRIC_NAMES)
+    width = max([28] + [len(name) + 1 for name in rows])
+    head = " " * width + "".join(f"{m:>10s}" for m in METRIC_NAMES)
     head += f"{'sr_mean':>10s}{'sr_std':>10s}" if ratio else ""
     lines = [title, head] if title else [head]
     for name, res in rows.items():
-        line = f"{name:28s}" + "".join(f"{res[m]:10.4f}" for m in METRIC_NAMES)
+        line = f"{name:{width}s}" + "".join(f"{res[m]:10.4f}" for m in METRIC_NAMES)
         if ratio:
             line += "".join(f"{res[k]:10.4f}" if k in res else f"{'-':>10s}"
                             for k in ("scale_ratio_mean", "scale_ratio_std"))
@@ -132,7 +133,9 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
     textureless vs textured materials ('materials', `uncertainty_by_material`);
     num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN);
     multiframe: predict with the previous frame as well (multi-frame methods; frames at a
-    sequence start fall back to the single-frame network, counted under 'multiframe');
+    sequence start fall back to the single-frame network, counted under 'multiframe'); two
+    more rows score the cost volume itself on the two-frame images' fully observed pixels:
+    its argmin depth, and the model's depth on the same pixels;
     moving_objects (synthetic data): errors on moving-object pixels vs the static scene and
     the rows of frames with / without moving objects ('moving', `evaluate_moving`).
     """
@@ -191,9 +194,17 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
              f"{', Garg crop' if crop else ''}, depth cap 80 m")
     table = format_table(rows, title)
     if mf_info:
-        from jaxdepth.training.multiframe_eval import describe
+        from jaxdepth.training import multiframe_eval as mfe
 
-        table += "\n" + describe(mf_info)
+        idx, masked, argmins, frac = mfe.cost_volume_ground_truth(gts, mf_info.pop("cost_volume"))
+        if idx:
+            s = scalings[0]
+            rows[f"cost-volume argmin, observed pixels ({s})"] = evaluate_predictions(
+                masked, argmins, crop, s)
+            rows[f"model, same pixels ({s})"] = evaluate_predictions(
+                masked, [preds[i] for i in idx], crop, s)
+            mf_info["observed_fraction"] = frac
+        table = format_table(rows, title) + "\n" + mfe.describe(mf_info)
     plots = []
     if uncertainty:
         table += "\n" + evu.format_uncertainty_table(rows)

@@ -138,7 +138,7 @@ _HELP = {
                             "adaptive depth range are frozen",
     "consistency_weight": "manydepth: weight of the L1 consistency loss to the teacher",
     "multi_pose_gradient": "manydepth: the multi-frame reprojection loss also trains the pose "
-                           "network (the reference); false: poses are constants in that loss",
+                           "network; false (the reference): poses are constants in that loss",
 }
 
 # one flag per field of every Config section (field names are unique across sections)

@@ -31,7 +31,8 @@ def predict_split_multiframe(method, variables, cfg: Config, data_path: str, spl
     """Scaled disparity (H, W) at the training size for every line of a split, and a record.
 
     Returns (disps, info): disps in split order; info = {'multi_frame': n, 'single_frame': m,
-    'fallback_lines': [split lines predicted by the teacher]}.
+    'fallback_lines': [split lines predicted by the teacher], 'cost_volume': per line
+    (argmin depth, fully-observed mask), both (H/4, W/4), or None for a fallback line}.
     """
     from tqdm.auto import tqdm
 
@@ -43,33 +44,62 @@ def predict_split_multiframe(method, variables, cfg: Config, data_path: str, spl
     pair_idx = [i for i, ln in enumerate(lines) if _has_previous(probe, ln)]
     single_idx = [i for i in range(len(lines)) if i not in set(pair_idx)]
     disps: List = [None] * len(lines)
+    volumes: List = [None] * len(lines)
     for idx, frame_ids in ((pair_idx, (0, -1)), (single_idx, (0,))):
         if not idx:
             continue
         ds = KITTIRawDataset(data_path, split_lines=[lines[i] for i in idx], frame_ids=frame_ids,
                              **common)
         loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
-        out = []
+        out, vols = [], []
         desc = "predict (2 frames)" if len(frame_ids) == 2 else "predict (1 frame)"
         for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc=desc,
                           unit="batch"):
             if len(frame_ids) == 2:
                 pred = method.predict_multi(variables, batch.images[:, 0], batch.images[:, 1],
                                             batch.K)
+                vols.extend(zip(pred["argmin_depth"][..., 0], pred["observed"][..., 0] > 0.5))
             else:
                 pred = method.predict(variables, batch.images[:, 0])
             out.extend(pred["disp"][..., 0])
-        for i, d in zip(idx, out):
+        for n, (i, d) in enumerate(zip(idx, out)):
             disps[i] = d
+            volumes[i] = vols[n] if vols else None
     info = {"multi_frame": len(pair_idx), "single_frame": len(single_idx),
-            "fallback_lines": [str(lines[i]) for i in single_idx]}
+            "fallback_lines": [str(lines[i]) for i in single_idx], "cost_volume": volumes}
     return disps, info
+
+
+def cost_volume_ground_truth(gts, volumes):
+    """The ground truth of the frames with a cost volume, kept only at the pixels that were
+    fully observed, and their argmin depths at the ground truth's size (nearest).
+
+    gts: per split line (H, W) depth; volumes: `predict_split_multiframe`'s 'cost_volume'.
+    Returns (indices, masked gts, argmin depths, fraction of fully observed pixels)."""
+    idx, masked, argmins, fractions = [], [], [], []
+    for i, (g, vol) in enumerate(zip(gts, volumes)):
+        if vol is None:
+            continue
+        argmin, observed = vol
+        size = (g.shape[1], g.shape[0])
+        obs = cv2.resize(observed.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+        idx.append(i)
+        masked.append(np.where(obs, g, 0.0).astype(g.dtype))
+        argmins.append(cv2.resize(np.asarray(argmin, np.float32), size,
+                                  interpolation=cv2.INTER_NEAREST))
+        fractions.append(float(observed.mean()))
+    return idx, masked, argmins, float(np.mean(fractions)) if fractions else 0.0
 
 
 def describe(info: dict) -> str:
     """One line for the evaluation table."""
-    return (f"multi-frame: {info['multi_frame']} images with their previous frame, "
+    line = (f"multi-frame: {info['multi_frame']} images with their previous frame, "
             f"{info['single_frame']} at a sequence start predicted by the single-frame teacher")
+    if "observed_fraction" in info:
+        line += (f"; cost-volume rows: those {info['multi_frame']} images, on the "
+                 f"{100 * info['observed_fraction']:.1f} % of pixels whose every depth "
+                 "hypothesis was observed (1/4 resolution)")
+    return line
 
 
 def _resize(rgb, width, height):
