@@ -74,7 +74,8 @@ class MatchingEncoder(nn.Module):
     hypotheses. As in the reference, the cost volume is a constant (built from
     stop_gradient features: the encoder learns through reduce_conv's feature input and the
     skips, never through the matching), and reduce_conv sees it zeroed at the pixels that
-    are not fully observed (`CostVolume.observed`); the argmin depth is taken before that. The lookup frame runs through conv1 .. layer1 in its own call, before the
+    are not fully observed (`CostVolume.observed`); the argmin depth is taken before that.
+    The lookup frame runs through conv1 .. layer1 in its own call, before the
     target, so each is normalised by its own batch statistics in train mode and no gradient
     reaches the encoder through it; BatchNorm running statistics of those layers are updated
     twice per step (lookup, then target), as the pose encoder's are.

@@ -8,8 +8,9 @@ batch -> (loss, aux).
 * L_multi, per scale s (the multi-frame disparity upsampled to full resolution, as
   Monodepth2), averaged over scales:
     - consistency: |D_s - stop_gradient(D_teacher,s)| on the consistency mask M, averaged over
-      all pixels (the reference's mean, not normalised by the mask), M = pixels where the cost volume's argmin depth and the teacher's scale-0 depth differ
-      by >= 100 % relative in either direction (max / min >= 2), or the cost volume is not
+      all pixels (the reference's mean, not normalised by the mask); M = pixels where the
+      cost volume's argmin depth and the teacher's scale-0 depth differ by >= 100 %
+      relative in either direction (max / min >= 2), or the cost volume is not
       fully observed, or the sample's lookup frame was augmented (static camera / missing
       frame);
     - reprojection: the per-pixel minimum over the sources' reprojection errors on the
