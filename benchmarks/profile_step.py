@@ -3,6 +3,7 @@ down by kind of XLA operation and by the part of the model or loss that emitted 
 
   .venv/bin/python benchmarks/profile_step.py [--quick] [--out DIR]
       [--configs monodepth2:4,vdn_fixed_remat:1 ...] [--steps 3] [--trace_dir DIR]
+  .venv/bin/python benchmarks/profile_step.py --infer monodepth2,manydepth [...]
 
 Per configuration, in a fresh process: the step of `bench_train_step.py` (same method,
 state and synthetic batch), compiled ahead of time and warmed up, then `--steps` steps under
@@ -22,6 +23,10 @@ gives
 Reported: the traced wall time per step, the summed thunk time per step (across the worker
 threads, so it can exceed the wall time when thunks run in parallel), and the share of thunk
 time per kind, per phase and per component (top rows). Nothing is asserted.
+
+`--infer METHODS` profiles inference instead, batch 1, with `bench_manydepth.py`'s
+inputs and filled variables: the method's single-frame `_predict_fn`, or for a multi-frame
+method (manydepth) its 2-frame `_predict_multi_fn` (pose, cost volume, network).
 """
 from __future__ import annotations
 
@@ -253,7 +258,44 @@ def profile_compiled(compiled, call, steps, trace_dir):
     return res
 
 
+def child_infer(args):
+    common.setup_jax()
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import bench_manydepth as bmd
+    from jaxdepth.training import methods
+
+    name = args.config.split(":", 1)[1]
+    cfg = bmd.make_config(name, 1, args.height, args.width, 96)
+    method = methods.get(cfg)
+    batch = bts.synthetic_batch(cfg)
+    abstract = jax.eval_shape(lambda b: method.model.init(jax.random.key(0), b, train=False),
+                              batch)
+    variables = common.fill_like(abstract)
+    variables["batch_stats"] = bmd._fix_bins(variables["batch_stats"])
+    rng = np.random.default_rng(0)
+    x, prev = (jnp.asarray(rng.random((1, args.height, args.width, 3), np.float32))
+               for _ in range(2))
+    if getattr(method, "multiframe", False):
+        fn, fargs = method._predict_multi_fn, (variables, x, prev, jnp.asarray(batch.K[:1]))
+    else:
+        fn, fargs = method._predict_fn, (variables, x)
+    compiled, info = common.compile_timed(jax.jit(fn), *fargs)
+    untraced = common.time_calls(lambda: compiled(*fargs), warmup=2, repeats=args.steps,
+                                 budget_s=1e9)
+    trace_dir = os.path.join(args.trace_dir, args.config.replace(":", "_"))
+    res = profile_compiled(compiled, lambda: compiled(*fargs), args.steps, trace_dir)
+    res.update(config=args.config, image=f"{args.width}x{args.height}",
+               untraced_median_s=untraced["median_s"], xla_flops=info["xla_flops"],
+               compile_s=info["lower_s"] + info["compile_s"])
+    common.child_result({"row": res, "env": common.environment()})
+
+
 def child(args):
+    if args.config.startswith("infer:"):
+        return child_infer(args)
     common.setup_jax()
     import jax
 
@@ -298,6 +340,8 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     ap.add_argument("--configs", default=None,
                     help="comma list of method:batch as in bench_train_step.py")
+    ap.add_argument("--infer", default=None,
+                    help="comma list of methods: profile their batch-1 inference instead")
     ap.add_argument("--steps", type=int, default=3, help="traced steps per configuration")
     ap.add_argument("--trace_dir", default=None,
                     help="where the xplane traces are kept (default: a temporary folder)")
@@ -309,7 +353,10 @@ def main(argv=None):
 
     t_start = time.perf_counter()
     h, w = (64, 192) if args.quick else (192, 640)
-    configs = bts.select_configs(args.configs, QUICK if args.quick else FULL)
+    if args.infer:
+        configs = [f"infer:{m}" for m in args.infer.split(",")]
+    else:
+        configs = bts.select_configs(args.configs, QUICK if args.quick else FULL)
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="jaxdepth_profile_")
     rows, env, md = [], None, []
     for c in configs:

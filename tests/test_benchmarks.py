@@ -55,3 +55,24 @@ def test_profile_breakdown_attributes_thunks_to_their_operations(tmp_path):
     for key in ("kind", "phase", "component"):
         assert abs(sum(r["fraction"] for r in res[key]) - 1.0) < 1e-6
     assert {r["name"] for r in res["phase"]} <= {"forward", "?"}
+
+
+def test_profile_infer_attributes_the_two_frame_inference_to_the_cost_volume(tmp_path):
+    """`profile_step.py --quick --infer manydepth` (64x192, 96 hypotheses) profiles the
+    2-frame inference in a child process: forward only, and the cost volume's matching cost
+    and the bilinear warp's gathers appear among the components."""
+    env = subprocess_env()
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "profile_step.py"), "--quick", "--infer",
+         "manydepth", "--steps", "1", "--out", str(tmp_path),
+         "--trace_dir", str(tmp_path / "trace")],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    with open(tmp_path / "profile.json") as fh:
+        row = json.load(fh)["rows"][0]
+    assert row["config"] == "infer:manydepth" and row["unmatched_fraction"] < 0.05
+    assert {r["name"] for r in row["phase"]} <= {"forward", "?"}
+    components = {r["name"] for r in row["component"]}
+    assert "cost_volume.py:_matching_cost" in components, components
+    assert "geometry.py:bilinear_sample.<locals>.gather" in components, components
