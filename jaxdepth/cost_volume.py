@@ -90,8 +90,8 @@ def _matching_cost(target_feats, lookup_feats, coords):
     return jnp.mean(jnp.abs(target_feats - warped), axis=-1)
 
 
-def build_cost_volume(target_feats, lookup_feats, K, T, depths,
-                      border: int = DEFAULT_BORDER) -> CostVolume:
+def build_cost_volume(target_feats, lookup_feats, K, T, depths, border: int = DEFAULT_BORDER,
+                      hypotheses_per_step: int = 1) -> CostVolume:
     """ManyDepth's cost volume (see the module docstring).
 
     target_feats: (B, h, w, C) features of the target view.
@@ -101,6 +101,12 @@ def build_cost_volume(target_feats, lookup_feats, K, T, depths,
     T:            (B, 4, 4) target camera -> lookup camera; all zeros gives an empty volume.
     depths:       (B, D) hypotheses (`depth_hypotheses`).
     border:       the border masks' width in pixels (module docstring).
+    hypotheses_per_step: the hypotheses are warped in a scan over chunks of this many (a
+                  vmap inside each chunk); 0 = all D in one vmap. Any choice gives the
+                  same values up to float32 rounding. On CPU 1 is fastest: one
+                  hypothesis's warped map stays in cache, where one vmap over all D writes
+                  and re-reads D of them (48x160x64 features, D = 96: 61 ms against
+                  344 ms); an accelerator may prefer 0.
     Returns a `CostVolume` with cost (B, h, w, D) and observed (B, h, w, 1).
 
     Bilinear sampling clamps to the border, but every valid sample lies >= border >= 0
@@ -115,10 +121,12 @@ def build_cost_volume(target_feats, lookup_feats, K, T, depths,
     lookup_feats = jax.lax.stop_gradient(lookup_feats)
     coords, z = sweep_coordinates(depths, K, T, h, w)
     cost_fn = jax.checkpoint(_matching_cost)
-    # One hypothesis at a time (a scan): the warped (B, h, w, C) map of one hypothesis stays
-    # in cache, where a vmap over all D writes and re-reads D of them (5.6x slower on CPU
-    # at 640x192, D = 96; identical values).
-    cost = jax.lax.map(lambda c: cost_fn(target_feats, lookup_feats, c), coords)
+    if hypotheses_per_step < 0:
+        raise ValueError(f"build_cost_volume: hypotheses_per_step={hypotheses_per_step} "
+                         "must be >= 0")
+    chunk = hypotheses_per_step or depths.shape[1]
+    cost = jax.lax.map(lambda c: cost_fn(target_feats, lookup_feats, c), coords,
+                       batch_size=None if chunk == 1 else chunk)
     x, y = coords[..., 0], coords[..., 1]
     ty, tx = jnp.arange(h)[:, None], jnp.arange(w)[None, :]
     inner = (tx >= border) & (tx <= w - 1 - border) & (ty >= border) & (ty <= h - 1 - border)

@@ -156,6 +156,12 @@ def test_cost_volume_matches_a_brute_force_loop_and_a_zero_pose_is_empty():
     np.testing.assert_allclose(np.asarray(vol.cost), want_cost, atol=2e-5)
     np.testing.assert_array_equal(np.asarray(vol.observed)[..., 0], want_obs)
     assert 0 < want_obs.sum() < want_obs.size  # both cases occur
+    for per_step in (0, 3):  # one vmap over all 4; chunks of 3 (a remainder of 1); the
+        # fusions differ, so the channel means may round differently
+        other = cv.build_cost_volume(f32(ft), f32(fl), f32(K), f32(T), f32(depths), border=1,
+                                     hypotheses_per_step=per_step)
+        np.testing.assert_allclose(np.asarray(other.cost), np.asarray(vol.cost), atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(other.observed), np.asarray(vol.observed))
     empty = cv.build_cost_volume(f32(ft), f32(fl), f32(K), jnp.zeros((b, 4, 4)), f32(depths))
     assert float(jnp.abs(empty.cost).max()) == 0.0 and not bool(empty.observed.any())
 
@@ -490,6 +496,7 @@ def test_depth_range_restores_exactly_from_a_checkpoint(trained, tmp_path):
 @pytest.mark.parametrize("changes, flag", [
     (dict(data=dict(frame_ids=(0, 1))), "--frame_ids=0,1"),
     (dict(multiframe=dict(num_depth_bins=1)), "--num_depth_bins=1"),
+    (dict(multiframe=dict(hypotheses_per_step=-1)), "--hypotheses_per_step=-1"),
     (dict(multiframe=dict(static_camera_prob=0.6, missing_frame_prob=0.6)),
      "--static_camera_prob"),
     (dict(multiframe=dict(min_depth_bin_init=5.0, max_depth_bin_init=1.0)),

@@ -83,6 +83,7 @@ class MatchingEncoder(nn.Module):
     num_layers: int = 18
     num_depth_bins: int = cv.DEFAULT_NUM_BINS
     border: int = cv.DEFAULT_BORDER
+    hypotheses_per_step: int = 1
 
     def setup(self):
         blocks, bottleneck = RESNET_LAYOUTS[self.num_layers]
@@ -115,7 +116,8 @@ class MatchingEncoder(nn.Module):
         hi = jnp.broadcast_to(jnp.asarray(max_depth, jnp.float32), (b,))
         depths = cv.depth_hypotheses(lo, hi, self.num_depth_bins)
         volume = cv.build_cost_volume(jax.lax.stop_gradient(feats), lookup_feats,
-                                      cv.scale_intrinsics(K), T, depths, self.border)
+                                      cv.scale_intrinsics(K), T, depths, self.border,
+                                      self.hypotheses_per_step)
         cost = volume.cost * volume.observed.astype(volume.cost.dtype)
         x = nn.relu(self.reduce_conv(jnp.concatenate([feats, cost], axis=-1)))
         out = [x0, feats]
@@ -147,6 +149,7 @@ class ManyDepthNet(nn.Module):
     max_depth: float = 100.0
     num_depth_bins: int = cv.DEFAULT_NUM_BINS
     matching_border: int = cv.DEFAULT_BORDER
+    hypotheses_per_step: int = 1
     depth_bin_momentum: float = 0.99
     min_depth_bin_init: float = 0.1
     max_depth_bin_init: float = 10.0
@@ -161,7 +164,8 @@ class ManyDepthNet(nn.Module):
         self.pose = PoseNet(num_layers=self.pose_num_layers)
         self.multi_encoder = MatchingEncoder(num_layers=self.num_layers,
                                              num_depth_bins=self.num_depth_bins,
-                                             border=self.matching_border)
+                                             border=self.matching_border,
+                                             hypotheses_per_step=self.hypotheses_per_step)
         self.multi_decoder = DepthDecoder(num_ch_enc=encoder_channels(self.num_layers),
                                           scales=tuple(self.scales))
         self.min_bin = self.variable("batch_stats", "min_depth_bin",

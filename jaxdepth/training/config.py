@@ -139,6 +139,7 @@ class ScaleConfig:
 class MultiFrameConfig:
     """ManyDepth's adaptive cost volume (--method manydepth; defaults: methods.md §6.5)."""
     num_depth_bins: int = 96           # depth hypotheses of the cost volume
+    hypotheses_per_step: int = 1       # cost volume: hypotheses warped at once (0: all)
     matching_border: int = 2           # samples this close to the lookup map's edge are invalid
     depth_bin_momentum: float = 0.99   # EMA weight of the old adaptive depth range
     min_depth_bin_init: float = 0.1    # initial adaptive range (m)
@@ -333,6 +334,9 @@ def _validate_multiframe(cfg: Config):
     mf = cfg.multiframe
     if mf.num_depth_bins < 2:
         raise ConfigError(f"--num_depth_bins={mf.num_depth_bins}: must be >= 2")
+    if mf.hypotheses_per_step < 0:
+        raise ConfigError(f"--hypotheses_per_step={mf.hypotheses_per_step}: must be >= 0 "
+                          "(0: all hypotheses in one vmap)")
     if mf.matching_border < 0:
         raise ConfigError(f"--matching_border={mf.matching_border}: must be >= 0")
     if not 0.0 <= mf.depth_bin_momentum < 1.0:

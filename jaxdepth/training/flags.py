@@ -127,6 +127,9 @@ _HELP = {
     "normal_loss_kind": "planes: l1 (Eq. 10) | std (per-superpixel standard deviation)",
     # multi-frame depth (--method manydepth)
     "num_depth_bins": "manydepth: depth hypotheses of the cost volume",
+    "hypotheses_per_step": "manydepth: hypotheses the cost volume warps at once (a scan over "
+                           "chunks of this size; 1 is fastest on CPU; 0: all in one vmap, "
+                           "for accelerators)",
     "matching_border": "manydepth: cost-volume samples this close to the lookup map's edge "
                        "are invalid (pixels)",
     "depth_bin_momentum": "manydepth: moving-average weight of the old adaptive depth range",

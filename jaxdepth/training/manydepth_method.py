@@ -80,6 +80,7 @@ class ManyDepthMethod(Method):
             frame_ids=tuple(cfg.data.frame_ids), num_layers=m.num_layers,
             pose_num_layers=m.pose_num_layers, scales=tuple(m.scales), min_depth=m.min_depth,
             max_depth=m.max_depth, num_depth_bins=mf.num_depth_bins,
+            hypotheses_per_step=mf.hypotheses_per_step,
             matching_border=mf.matching_border, depth_bin_momentum=mf.depth_bin_momentum,
             min_depth_bin_init=mf.min_depth_bin_init, max_depth_bin_init=mf.max_depth_bin_init,
             static_camera_prob=mf.static_camera_prob, missing_frame_prob=mf.missing_frame_prob,
