@@ -80,8 +80,9 @@ def child_train(args):
     common.child_result({"rows": [row], "env": common.environment()})
 
 
-def child_infer(args):
-    common.setup_jax()
+def inference_calls(method_name, height, width, num_depth_bins):
+    """[(label, jitted fn, args)] of batch-1 inference with filled variables: '1 frame'
+    (`_predict_fn`) and, for a multi-frame method, '2 frames' (`_predict_multi_fn`)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -89,21 +90,28 @@ def child_infer(args):
     from bench_train_step import synthetic_batch
     from jaxdepth.training import methods
 
-    cfg = make_config(args.method, 1, args.height, args.width, args.num_depth_bins)
+    cfg = make_config(method_name, 1, height, width, num_depth_bins)
     method = methods.get(cfg)
+    batch = synthetic_batch(cfg)
     abstract = jax.eval_shape(lambda b: method.model.init(jax.random.key(0), b, train=False),
-                              synthetic_batch(cfg))
+                              batch)
     variables = common.fill_like(abstract)
     variables["batch_stats"] = _fix_bins(variables["batch_stats"])
     rng = np.random.default_rng(0)
-    x = jnp.asarray(rng.random((1, args.height, args.width, 3), np.float32))
-    prev = jnp.asarray(rng.random((1, args.height, args.width, 3), np.float32))
-    K = jnp.asarray(synthetic_batch(cfg).K)
+    x = jnp.asarray(rng.random((1, height, width, 3), np.float32))
+    prev = jnp.asarray(rng.random((1, height, width, 3), np.float32))
     fns = [("1 frame", jax.jit(method._predict_fn), (variables, x))]
-    if args.method == "manydepth":
-        fns.append(("2 frames", jax.jit(method._predict_multi_fn), (variables, x, prev, K)))
+    if getattr(method, "multiframe", False):
+        fns.append(("2 frames", jax.jit(method._predict_multi_fn),
+                    (variables, x, prev, jnp.asarray(batch.K))))
+    return fns
+
+
+def child_infer(args):
+    common.setup_jax()
     rows = []
-    for label, fn, fargs in fns:
+    for label, fn, fargs in inference_calls(args.method, args.height, args.width,
+                                            args.num_depth_bins):
         compiled, info = common.compile_timed(fn, *fargs)
         t = common.time_calls(lambda: compiled(*fargs), warmup=2, repeats=args.repeats)
         rows.append({"what": f"inference, {label}", "method": args.method, "batch": 1,

@@ -260,29 +260,12 @@ def profile_compiled(compiled, call, steps, trace_dir):
 
 def child_infer(args):
     common.setup_jax()
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
     import bench_manydepth as bmd
-    from jaxdepth.training import methods
 
-    name = args.config.split(":", 1)[1]
-    cfg = bmd.make_config(name, 1, args.height, args.width, 96)
-    method = methods.get(cfg)
-    batch = bts.synthetic_batch(cfg)
-    abstract = jax.eval_shape(lambda b: method.model.init(jax.random.key(0), b, train=False),
-                              batch)
-    variables = common.fill_like(abstract)
-    variables["batch_stats"] = bmd._fix_bins(variables["batch_stats"])
-    rng = np.random.default_rng(0)
-    x, prev = (jnp.asarray(rng.random((1, args.height, args.width, 3), np.float32))
-               for _ in range(2))
-    if getattr(method, "multiframe", False):
-        fn, fargs = method._predict_multi_fn, (variables, x, prev, jnp.asarray(batch.K[:1]))
-    else:
-        fn, fargs = method._predict_fn, (variables, x)
-    compiled, info = common.compile_timed(jax.jit(fn), *fargs)
+    # the last call: the 2-frame path of a multi-frame method, else the single frame
+    _, fn, fargs = bmd.inference_calls(args.config.split(":", 1)[1], args.height, args.width,
+                                       96)[-1]
+    compiled, info = common.compile_timed(fn, *fargs)
     untraced = common.time_calls(lambda: compiled(*fargs), warmup=2, repeats=args.steps,
                                  budget_s=1e9)
     trace_dir = os.path.join(args.trace_dir, args.config.replace(":", "_"))

@@ -192,7 +192,6 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
                                                                         "median")
     title = (f"{os.path.basename(split_file)}: {len(gts)} images, {gt} ground truth"
              f"{', Garg crop' if crop else ''}, depth cap 80 m")
-    table = format_table(rows, title)
     if mf_info:
         from jaxdepth.training import multiframe_eval as mfe
 
@@ -204,7 +203,9 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
             rows[f"model, same pixels ({s})"] = evaluate_predictions(
                 masked, [preds[i] for i in idx], crop, s)
             mf_info["observed_fraction"] = frac
-        table = format_table(rows, title) + "\n" + mfe.describe(mf_info)
+    table = format_table(rows, title)
+    if mf_info:
+        table += "\n" + mfe.describe(mf_info)
     plots = []
     if uncertainty:
         table += "\n" + evu.format_uncertainty_table(rows)
