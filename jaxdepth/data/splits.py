@@ -5,7 +5,10 @@ like `9 0 l` (the folder field is the sequence number). `l` is the left colour c
 (image_02 / image_2), `r` the right one (image_03 / image_3). Blank lines and lines starting
 with `#` are ignored. Errors name the file and the 1-based line number.
 
-The split files shipped with jaxdepth live in `splits/<name>/` at the repository root.
+The split files shipped with jaxdepth live in `splits/<name>/` at the repository root: all of
+Monodepth2's (public repository nianticlabs/monodepth2, commit b676244), byte for byte. Training
+splits are folders with train_files.txt / val_files.txt (`TRAIN_SPLITS`); evaluation splits are
+named as Monodepth2's --eval_split names them (`SHIPPED_SPLITS`).
 """
 from __future__ import annotations
 
@@ -17,13 +20,29 @@ from jaxdepth.data.errors import SplitFileError
 
 SIDES = ("l", "r")
 
-# Named test splits shipped in the repository (Monodepth2's files, verbatim).
+# Training splits shipped in the repository: splits/<name>/{train,val}_files.txt (Monodepth2's
+# --split choices; odom is KITTI odometry, for --dataset kitti_odom).
+TRAIN_SPLITS = ("eigen_zhou", "eigen_full", "odom", "benchmark")
+
+# Named test splits shipped in the repository (Monodepth2's files, verbatim). The keys include
+# Monodepth2's --eval_split names: odom_9 / odom_10 are its names for the odometry sequences
+# (odom_09 / odom_10 the same files); benchmark is the KITTI depth-prediction benchmark's test
+# set (500 lines `image <index>`: images of the benchmark's test_depth_prediction_anonymous
+# folder, whose ground truth is not public).
 SHIPPED_SPLITS = {
     "eigen": "eigen/test_files.txt",
     "eigen_benchmark": "eigen_benchmark/test_files.txt",
+    "benchmark": "benchmark/test_files.txt",
     "odom_09": "odom/test_files_09.txt",
     "odom_10": "odom/test_files_10.txt",
+    "odom_9": "odom/test_files_09.txt",
 }
+
+# Monodepth2's --eval_eigen_to_benchmark map: for each eigen_benchmark test line, its index in
+# the eigen test split (int64, no pickled objects).
+EIGEN_TO_BENCHMARK_IDS = "benchmark/eigen_to_benchmark_ids.npy"
+# The KITTI raw archives Monodepth2 trains and evaluates on (one URL per line).
+KITTI_ARCHIVES = "kitti_archives_to_download.txt"
 
 
 class SplitLine(NamedTuple):
@@ -109,6 +128,29 @@ def shipped_split_file(name: str, root: Optional[os.PathLike] = None) -> pathlib
     if not path.is_file():
         raise SplitFileError(f"split {name!r} is not installed", str(path))
     return path
+
+
+def shipped_train_split_file(name: str, which: str = "train",
+                             root: Optional[os.PathLike] = None) -> pathlib.Path:
+    """Path of splits/<name>/<which>_files.txt for a shipped training split (`TRAIN_SPLITS`)."""
+    if name not in TRAIN_SPLITS:
+        raise SplitFileError(f"unknown training split {name!r}; shipped: {list(TRAIN_SPLITS)}")
+    path = pathlib.Path(root or splits_dir()) / name / f"{which}_files.txt"
+    if not path.is_file():
+        raise SplitFileError(f"split {name!r} has no {which}_files.txt", str(path))
+    return path
+
+
+def eigen_to_benchmark_ids(root: Optional[os.PathLike] = None):
+    """(652,) int64: the eigen test-split index of each eigen_benchmark line (Monodepth2's
+    splits/benchmark/eigen_to_benchmark_ids.npy, read without unpickling)."""
+    import numpy as np
+
+    path = pathlib.Path(root or splits_dir()) / EIGEN_TO_BENCHMARK_IDS
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise SplitFileError(f"cannot read the eigen-to-benchmark map ({err})", str(path)) from None
 
 
 def format_split_lines(samples: Sequence[SplitLine]) -> str:
