@@ -8,10 +8,9 @@
 (encoder.pth, depth.pth, pose_encoder.pth, pose.pth), or any of these saved as .npz.
 PyTorch is needed only for .pth / .pt files (loaded with weights_only=True).
 """
-import sys
-
 from absl import app, flags
 
+from jaxdepth import cli
 from jaxdepth.models import convert
 
 _INPUT = flags.DEFINE_string("input", None, "checkpoint file (.pth/.pt/.npz) or model folder")
@@ -29,14 +28,13 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     num_layers = int(_NUM_LAYERS.value) if _NUM_LAYERS.value else None
-    try:
-        written = convert.convert_checkpoint(_INPUT.value, _OUTPUT.value, num_layers,
-                                             _NUM_INPUT_IMAGES.value)
-    except (ValueError, FileNotFoundError, ImportError) as e:
-        sys.exit(f"convert_weights.py: {e}")
+    cli.check_writable(_OUTPUT.value, "output", is_dir=not _OUTPUT.value.endswith(".npz"))
+    # a garbage, truncated or pickled-object file is a DataError naming it (one line, exit 2)
+    written = convert.convert_checkpoint(_INPUT.value, _OUTPUT.value, num_layers,
+                                         _NUM_INPUT_IMAGES.value)
     for path in written:
         print(f"wrote {path}")
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main, extra_errors=(ValueError, ImportError))

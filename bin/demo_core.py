@@ -5,9 +5,9 @@ disparity and prints the photometric error against wrong disparities.
 
 Data: skimage.data.stereo_motorcycle (Middlebury 2014, shipped with scikit-image).
 """
-from absl import app, flags, logging
+from absl import flags, logging
 
-from jaxdepth import demo
+from jaxdepth import cli, demo
 
 _DOWNSAMPLE = flags.DEFINE_integer("downsample", 4, "integer image reduction factor")
 _SHIFT = flags.DEFINE_float("shift", 2.0, "pixels added to the true disparity (reduced size)")
@@ -24,4 +24,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -1,4 +1,4 @@
-"""Evaluate a checkpoint's pose network: ATE on 5-frame snippets (methods.md §1.14), with the
+"""Evaluate a checkpoint's pose network: ATE on 5-frame snippets (as Monodepth2's evaluate_pose.py), with the
 least-squares scale and without it (metric models trained with velocity / GPS).
 
   python bin/evaluate_pose.py --checkpoint runs/kitti_odom --data_path kitti_odom \
@@ -7,9 +7,9 @@ least-squares scale and without it (metric models trained with velocity / GPS).
       --data_path data/synthetic_driving \
       --split_file data/synthetic_driving/splits/test_files.txt
 """
-import sys
-
 from absl import app, flags
+
+from jaxdepth import cli
 
 flags.DEFINE_string("checkpoint", None, "run directory or checkpoint folder", required=True)
 flags.DEFINE_string("data_path", None, "KITTI odometry root (sequences/, poses/), or the KITTI "
@@ -29,21 +29,19 @@ def main(argv):
     from jaxdepth.training.flags import quiet_library_logs
 
     quiet_library_logs()
-    from jaxdepth.data.errors import DataError
     from jaxdepth.training.evaluate_pose import evaluate_pose_checkpoint
 
     try:
         sequences = [int(s) for s in FLAGS.sequences]
     except ValueError:
-        sys.exit(f"evaluate_pose.py: --sequences={','.join(FLAGS.sequences)}: expected integers")
-    try:
-        res = evaluate_pose_checkpoint(
-            FLAGS.checkpoint, FLAGS.data_path, sequences=sequences, split_file=FLAGS.split_file,
-            batch_size=FLAGS.batch_size, img_ext=FLAGS.img_ext, output=FLAGS.output)
-    except (FileNotFoundError, ValueError, DataError) as e:
-        sys.exit(f"evaluate_pose.py: {e}")
+        raise app.UsageError(f"--sequences={','.join(FLAGS.sequences)}: expected integers")
+    cli.check_writable(FLAGS.output, "output")   # before the long work
+    # bad input (ConfigError, DataError, OSError, ValueError): one line, exit 2, via cli.run
+    res = evaluate_pose_checkpoint(
+        FLAGS.checkpoint, FLAGS.data_path, sequences=sequences, split_file=FLAGS.split_file,
+        batch_size=FLAGS.batch_size, img_ext=FLAGS.img_ext, output=FLAGS.output)
     print(res["table"])
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main, extra_errors=(ValueError,))

@@ -15,6 +15,7 @@ from absl import app, flags
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from jaxdepth import cli  # noqa: E402
 from jaxdepth.data import gt_export  # noqa: E402
 from jaxdepth.data.splits import SHIPPED_SPLITS  # noqa: E402
 
@@ -31,10 +32,12 @@ def main(argv):
     del argv
     if bool(FLAGS.split) == bool(FLAGS.split_file):
         raise app.UsageError("give exactly one of --split or --split_file")
+    cli.check_writable(FLAGS.output, "output")   # before reading every scan of the split
+    # a bad scan / calibration / split line is a DataError naming it: one line, exit 2
     n = gt_export.export_split(FLAGS.data_path, FLAGS.output, split=FLAGS.split,
                                split_file=FLAGS.split_file, gt=FLAGS.gt)
     print(f"wrote {n} ground-truth depth maps to {FLAGS.output}")
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

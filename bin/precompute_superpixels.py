@@ -18,6 +18,7 @@ from absl import app, flags
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from jaxdepth import cli  # noqa: E402
 from jaxdepth.data import superpixels as sp  # noqa: E402
 
 flags.DEFINE_string("data_path", None, "root of the KITTI raw tree (or synthetic data)")
@@ -43,20 +44,18 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     if bool(FLAGS.split) == bool(FLAGS.split_file):
         raise app.UsageError("give exactly one of --split or --split_file")
-    try:
-        settings = sp.SuperpixelSettings(
-            method=FLAGS.method, scale=FLAGS.scale, sigma=FLAGS.sigma, min_size=FLAGS.min_size,
-            n_segments=FLAGS.n_segments, compactness=FLAGS.compactness,
-            slic_sigma=FLAGS.slic_sigma)
-        files = FLAGS.split_file or sp.resolve_split_files(FLAGS.data_path, FLAGS.split)
-        paths = sp.split_image_paths(FLAGS.data_path, files, FLAGS.img_ext or None)
-        counts = sp.precompute(paths, settings, num_workers=FLAGS.num_workers,
-                               progress=FLAGS.progress)
-    except (ValueError, FileNotFoundError, RuntimeError) as e:
-        sys.exit(f"precompute_superpixels.py: {e}")
+    # bad input (DataError, OSError, ValueError, RuntimeError): one line, exit 2, via cli.run
+    settings = sp.SuperpixelSettings(
+        method=FLAGS.method, scale=FLAGS.scale, sigma=FLAGS.sigma, min_size=FLAGS.min_size,
+        n_segments=FLAGS.n_segments, compactness=FLAGS.compactness,
+        slic_sigma=FLAGS.slic_sigma)
+    files = FLAGS.split_file or sp.resolve_split_files(FLAGS.data_path, FLAGS.split)
+    paths = sp.split_image_paths(FLAGS.data_path, files, FLAGS.img_ext or None)
+    counts = sp.precompute(paths, settings, num_workers=FLAGS.num_workers,
+                           progress=FLAGS.progress)
     print(f"{counts['total']} images: {counts['computed']} computed, {counts['skipped']} "
           f"already cached ({settings.method} {settings.params()})")
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main, extra_errors=(ValueError, RuntimeError))

@@ -8,9 +8,9 @@ Writes the meshes (PLY), a precision / recall / F-score table per threshold (pri
 as CSV / markdown / JSON) and the curves of VDN Fig. 4 (PNG) into --output_dir (default
 <run_dir>/reconstruction/<scene>). See jaxdepth.training.reconstruct.
 """
-import sys
-
 from absl import app, flags
+
+from jaxdepth import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("checkpoint", None, "Run directory or checkpoint folder.", required=True)
@@ -39,16 +39,18 @@ def main(argv):
     quiet_library_logs()
     try:
         keep = [float(k) for k in FLAGS.keep]
-        res = reconstruct_scene(
-            FLAGS.checkpoint, FLAGS.scene, FLAGS.output_dir, voxel_size=FLAGS.voxel_size,
-            truncation=FLAGS.truncation, frame_stride=FLAGS.frame_stride, keep_percents=keep,
-            scaling=FLAGS.scaling, eps=FLAGS.eps, max_fuse_depth=FLAGS.max_fuse_depth,
-            batch_size=FLAGS.batch_size, progress=FLAGS.progress)
-    except (FileNotFoundError, ValueError) as e:
-        sys.exit(f"reconstruct.py: {e}")
+    except ValueError:
+        raise app.UsageError(f"--keep={','.join(FLAGS.keep)}: expected numbers") from None
+    cli.check_writable(FLAGS.output_dir, "output_dir", is_dir=True)   # before the long work
+    # bad input (ConfigError, DataError, OSError, ValueError): one line, exit 2, via cli.run
+    res = reconstruct_scene(
+        FLAGS.checkpoint, FLAGS.scene, FLAGS.output_dir, voxel_size=FLAGS.voxel_size,
+        truncation=FLAGS.truncation, frame_stride=FLAGS.frame_stride, keep_percents=keep,
+        scaling=FLAGS.scaling, eps=FLAGS.eps, max_fuse_depth=FLAGS.max_fuse_depth,
+        batch_size=FLAGS.batch_size, progress=FLAGS.progress)
     print(res["table"])
     print(f"wrote {len(res['files'])} files to {res['output_dir']}")
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main, extra_errors=(ValueError,))

@@ -1,14 +1,16 @@
 """Train a depth network: `python bin/train.py --flagfile configs/kitti.flags [--flag=value ...]`.
 
-Flags after the flagfile override it; all flags are listed by `--helpfull`. The effective
-flags are written to <run_dir>/flags.txt.
+Flags after the flagfile override it; `--help` lists jaxdepth's flags by section, `--helpfull`
+adds absl's. Monodepth2's training command lines work as well (`--log_dir ~/tmp --model_name m
+--png --scales 0 1 2 3`; README "Monodepth2 flags"). The effective flags are written to
+<run_dir>/flags.txt.
 """
-import sys
-
 from absl import app
 
+from jaxdepth import cli
 from jaxdepth.training import flags as jd_flags
-from jaxdepth.training.config import ConfigError
+from jaxdepth.training.config import check_files
+from jaxdepth.training.monodepth2_flags import train_flags_parser
 
 jd_flags.define_train_flags()
 
@@ -17,16 +19,12 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     jd_flags.quiet_library_logs()
-    try:
-        cfg = jd_flags.config_from_flags()
-    except ConfigError as e:
-        sys.exit(f"train.py: {e}")
-    from jaxdepth.training.loop import TrainingDiverged, train
+    # ConfigError, DataError, OSError, TrainingDiverged: one line, exit status 2 (cli.run)
+    cfg = jd_flags.config_from_flags()
+    check_files(cfg)   # the files flags name, before the (slow) training imports
+    from jaxdepth.training.loop import train
 
-    try:
-        summary = train(cfg, flags_text=jd_flags.effective_flags())
-    except (TrainingDiverged, ConfigError, FileNotFoundError) as e:
-        sys.exit(f"train.py: {e}")
+    summary = train(cfg, flags_text=jd_flags.effective_flags())
     print(f"finished at step {summary['step']}; run directory: {summary['run_dir']}")
     if cfg.run.evaluate_after:
         from jaxdepth.training.evaluate import evaluate_after_training
@@ -35,4 +33,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main, flags_parser=train_flags_parser(__doc__))

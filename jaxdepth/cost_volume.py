@@ -1,4 +1,4 @@
-"""ManyDepth's adaptive plane-sweep cost volume (Watson et al., CVPR 2021; methods.md §6.5).
+"""ManyDepth's adaptive plane-sweep cost volume (Watson et al., CVPR 2021).
 
 The target view's features are compared with a lookup view's features warped into the target
 at D fronto-parallel depth hypotheses, spaced linearly in depth between adaptive bounds:

@@ -1,6 +1,6 @@
 """Camera geometry of the photometric loss: disparity, SE(3) poses, projection, sampling, warp.
 
-Conventions (DESIGN.md): NHWC; pixel coordinates in pixel units, (x, y) order, pixel centres
+Conventions (all of jaxdepth): NHWC; pixel coordinates in pixel units, (x, y) order, pixel centres
 at integers; `K: (B, 3, 3)` per sample; `T: (B, 4, 4)` maps target-camera points into the
 source camera. Every function is pure jnp and works under `jit`, `vmap` and `grad`.
 """
@@ -156,6 +156,46 @@ def project(points, K, T):
     return safe_divide_keep_sign(cam[..., :2], z), z
 
 
+def sample_at_centers(coords, height, width):
+    """The default sampling convention: read at the projected pixel itself.
+
+    coords: (..., 2) pixel (x, y), centres at integers. Returns coords unchanged; this is
+    grid_sample with align_corners=True (Monodepth2 on PyTorch 0.4.1, ManyDepth everywhere).
+    """
+    del height, width
+    return coords
+
+
+def monodepth2_torch13_coords(coords, height, width):
+    """Where Monodepth2's warp reads on PyTorch >= 1.3, in jaxdepth's pixel-centre units.
+
+    coords: (..., 2) pixel (x, y) as `project` returns them. Monodepth2's Project3D normalises
+    by (W - 1) and (H - 1) (the align_corners=True convention), but grid_sample's default
+    became align_corners=False in PyTorch 1.3, which unnormalises with W and H, so it reads at
+
+        x' = x * W / (W - 1) - 0.5,   y' = y * H / (H - 1) - 0.5,
+
+    a shift from -0.5 px at the left / top edge to +0.5 px at the right / bottom edge.
+    padding_mode="border" then clamps x' to [0, W - 1] and y' to [0, H - 1], which is what
+    `bilinear_sample` does, so `bilinear_sample(image, monodepth2_torch13_coords(c, H, W))`
+    equals that grid_sample to float32 rounding. The operations follow torch's order
+    (Project3D's (x / (W - 1) - 0.5) * 2, then the CPU kernel's (g + 1) * W / 2 - 0.5) so the
+    coordinates round as torch's do. Needs W, H >= 2 (Monodepth2 divides by W - 1 as well).
+    Returns (..., 2).
+    """
+    def axis(u, size):
+        g = (u / (size - 1.0) - 0.5) * 2.0
+        return (g + 1.0) * (size / 2.0) - 0.5
+
+    return jnp.stack([axis(coords[..., 0], width), axis(coords[..., 1], height)], axis=-1)
+
+
+# --sampling -> the coordinate transform `warp` applies before `bilinear_sample` (bound once
+# where the objectives are built). "monodepth2_torch13" reproduces Monodepth2's trainer run
+# on PyTorch >= 1.3, for loss-for-loss comparisons with such runs.
+SAMPLING = {"centers": sample_at_centers, "monodepth2_torch13": monodepth2_torch13_coords}
+
+
 def bilinear_sample(image, coords):
     """Bilinear interpolation at pixel coordinates with border padding.
 
@@ -187,16 +227,20 @@ def bilinear_sample(image, coords):
     return top * (1.0 - wy) + bottom * wy
 
 
-def warp(source, depth, K, T):
+def warp(source, depth, K, T, sampling=sample_at_centers):
     """Inverse warp of the photometric loss: samples the source at the target's reprojection.
 
     source: (B, H, W, C) source image; depth: (B, H, W, 1) target-view depth;
     K: (B, 3, 3) intrinsics of both views; T: (B, 4, 4) target camera -> source camera.
+    sampling(coords, H, W) -> coords: where the sampler reads for a projected point, one of
+    `SAMPLING` (default: at the point; `monodepth2_torch13_coords`: where Monodepth2 on
+    PyTorch >= 1.3 reads).
     Returns (warped (B, H, W, C), valid (B, H, W, 1) float): valid = 1 where the point lands
     inside the source image and in front of it (z > 0). "Inside" is the pixels' footprint,
     -0.5 <= x <= W - 0.5 and -0.5 <= y <= H - 0.5: in the half-pixel rim border padding
     returns the edge pixel, the one the point lies on, and float rounding of an exact
-    reprojection of an edge pixel (identity pose) cannot flip it to invalid.
+    reprojection of an edge pixel (identity pose) cannot flip it to invalid. valid describes
+    the projected point whatever `sampling` is.
     K is inverted with `invert_K` (upper-triangular intrinsics).
     """
     _, height, width, _ = source.shape
@@ -205,7 +249,7 @@ def warp(source, depth, K, T):
                          f"got {depth.shape}")
     points = backproject(depth, invert_K(K))
     coords, z = project(points, K, T)
-    warped = bilinear_sample(source, coords)
+    warped = bilinear_sample(source, sampling(coords, height, width))
     x, y = coords[..., 0:1], coords[..., 1:2]
     inside = (x >= -0.5) & (x <= width - 0.5) & (y >= -0.5) & (y <= height - 0.5) & (z > 0)
     return warped, inside.astype(source.dtype)

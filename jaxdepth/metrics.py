@@ -1,4 +1,5 @@
-"""Depth metrics and the KITTI Eigen evaluation protocol (methods.md §1.12), in numpy.
+"""Depth metrics and the KITTI Eigen evaluation protocol (as Monodepth2's evaluate_depth.py),
+in numpy.
 
 Evaluation works on variable-size masked pixel sets, one image at a time; numpy avoids a
 recompilation per mask size. Every function accepts array-likes (numpy, jax, lists).
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# The uncertainty metrics' public name is metrics.sparsification (DESIGN.md); they live in
+# The uncertainty metrics' public name is metrics.sparsification (the package's API); they live in
 # their own module.
 from jaxdepth.sparsification import sparsification  # noqa: F401  (re-export)
 

@@ -1,4 +1,4 @@
-"""Disparity priors for VDN and the Monte-Carlo KL (VDN Eqs. 6, 9, 10; methods.md §3.5).
+"""Disparity priors for VDN and the Monte-Carlo KL (VDN Eqs. 6, 9, 10).
 
 The posterior q(x) = TN(x; mu, sigma, 1 / max_depth, 1 / min_depth) is factorised over
 pixels, so every prior here is per pixel too and every function returns per-pixel values.

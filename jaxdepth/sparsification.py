@@ -1,4 +1,5 @@
-"""Sparsification curves, AUSE and AURG for depth uncertainty (methods.md §4.1), in numpy.
+"""Sparsification curves, AUSE and AURG for depth uncertainty (as mono-uncertainty's
+evaluate.py), in numpy.
 
 The protocol of Poggi et al. (CVPR 2020) as their evaluation computes it, one image at a
 time and then averaged over images:

@@ -118,3 +118,23 @@ def test_infer_and_evaluate_fail_clearly_on_missing_inputs(tmp_path):
     res = run(["bin/evaluate.py", f"--checkpoint={tmp_path / 'norun'}", "--data_path=x",
                "--split=eigen"])
     assert res.returncode != 0 and "norun" in res.stderr
+
+
+# A flag each script defines itself (--help lists it; absl's own, e.g. --undefok, only
+# --helpfull).
+OWN_FLAG = {"train.py": "--batch_size", "evaluate.py": "--ext_disp_to_eval",
+            "evaluate_pose.py": "--checkpoint", "infer.py": "--output_dir",
+            "export_gt_depth.py": "--split_file", "make_synthetic.py": "--kind",
+            "convert_weights.py": "--input", "reconstruct.py": "--scene",
+            "precompute_superpixels.py": "--data_path", "demo_core.py": "--downsample"}
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (REPO / "bin").glob("*.py")))
+def test_help_lists_the_scripts_own_flags_and_exits_0(script):
+    assert script in OWN_FLAG, f"bin/{script}: add it to OWN_FLAG"
+    res = run([f"bin/{script}", "--help"], timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert OWN_FLAG[script] in res.stdout and "--verbose" in res.stdout
+    assert "--undefok" not in res.stdout          # absl's flags only under --helpfull
+    full = run([f"bin/{script}", "--helpfull"], timeout=120)
+    assert full.returncode == 0 and "--undefok" in full.stdout

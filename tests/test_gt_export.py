@@ -17,7 +17,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _brute_force(points, P_rect, R_rect, velo_to_cam, shape, vel_depth=True):
-    """Per-point loop written from the protocol text (methods.md §1.12)."""
+    """Per-point loop written from Monodepth2's export_gt_depth.py / kitti_utils.py."""
     H, W = shape
     out = np.zeros((H, W))
     R4 = np.eye(4)

@@ -390,7 +390,7 @@ def _median_warp_error(images, depth, K, poses):
 
 
 def test_zoom_keeps_the_ground_truth_warp_consistent(data_root):
-    """Zoom (methods.md §6.4, as the reference code: all frames, depth and K) leaves the true
+    """Zoom (Jiang et al., RA-L 2022, as the reference code: all frames, depth and K) leaves the true
     depth and poses a valid explanation of the zoomed frames; zooming only the target, or
     not the depth, does not."""
     def dataset(p):

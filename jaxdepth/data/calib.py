@@ -35,7 +35,9 @@ def read_calib_file(path) -> Dict[str, np.ndarray]:
     """Parses a `key: values` calibration file into float64 vectors.
 
     Non-numeric values (`calib_time: 09-Jan-2012 13:57:47`) are skipped; a non-blank line
-    without ':' raises CalibrationError naming file and line.
+    without ':', or numbers that are NaN / Inf, raise CalibrationError naming file, line and
+    key (`float()` accepts 'nan' and 'inf', which would otherwise surface much later as a
+    diverged run or an empty ground-truth map).
     """
     path = os.fspath(path)
     try:
@@ -51,10 +53,21 @@ def read_calib_file(path) -> Dict[str, np.ndarray]:
         if not sep:
             raise CalibrationError(f"expected 'key: values', got {text!r}", path, number)
         try:
-            out[key.strip()] = np.array([float(v) for v in value.split()], dtype=np.float64)
+            values = np.array([float(v) for v in value.split()], dtype=np.float64)
         except ValueError:
             continue  # dates and other text fields
+        _require_finite(values, f"key {key.strip()!r}", path, number)
+        out[key.strip()] = values
     return out
+
+
+def _require_finite(values: np.ndarray, what: str, path, line=None) -> None:
+    """CalibrationError naming `what` when `values` holds NaN or Inf."""
+    bad = ~np.isfinite(values)
+    if bad.any():
+        raise CalibrationError(f"{what} has non-finite value(s) "
+                               f"{sorted(set(values[bad].tolist()), key=str)} "
+                               f"(at position {int(np.argmax(bad))})", path, line)
 
 
 def calib_matrix(calib: Dict[str, np.ndarray], key: str, shape: Tuple[int, ...],
@@ -90,6 +103,10 @@ def read_oxts_file(path) -> np.ndarray:
         raise CalibrationError("oxts values are not numbers", path, 1) from None
     if values.size != len(OXTS_FIELDS):
         raise CalibrationError(f"oxts line has {values.size} values, expected 30", path, 1)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        raise CalibrationError(f"oxts field {OXTS_FIELDS[int(np.argmax(bad))]!r} is "
+                               f"{values[bad][0]}", path, 1)
     return values
 
 
@@ -117,6 +134,8 @@ def read_timestamps(path) -> np.ndarray:
             out.append(_parse_stamp(text) if ":" in text else float(text))
         except ValueError:
             raise CalibrationError(f"bad timestamp {text!r}", path, number) from None
+        if not np.isfinite(out[-1]):
+            raise CalibrationError(f"non-finite timestamp {text!r}", path, number)
     return np.asarray(out, dtype=np.float64)
 
 
@@ -129,6 +148,9 @@ def read_odometry_poses(path) -> np.ndarray:
         raise CalibrationError(f"cannot read poses ({err})", path) from None
     if rows.shape[1] != 12:
         raise CalibrationError(f"pose lines have {rows.shape[1]} values, expected 12", path)
+    finite = np.isfinite(rows).all(axis=1)
+    if not finite.all():
+        raise CalibrationError("pose has non-finite value(s)", path, int(np.argmin(finite)) + 1)
     out = np.tile(np.eye(4), (rows.shape[0], 1, 1))
     out[:, :3, :4] = rows.reshape(-1, 3, 4)
     return out

@@ -1,7 +1,7 @@
 """Ground-truth depth for KITTI evaluation, in Monodepth2's `gt_depths.npz` format.
 
-Velodyne ground truth (Eigen protocol, methods.md §1.12): the scan of each split line is
-projected into camera 2 *always* (whatever the line's side) with
+Velodyne ground truth (Eigen protocol, as Monodepth2's export_gt_depth.py): the scan of each
+split line is projected into camera 2 *always* (whatever the line's side) with
 P_rect_02 · R_rect_00 · [R | T]_velo_to_cam; points with velodyne x < 0 are dropped; depth is
 the point's forward distance (velodyne x); the pixel is round(coordinate) - 1 (the devkit's
 MATLAB indexing, with numpy's round-half-to-even as in Monodepth2); points outside the image
@@ -13,10 +13,18 @@ as uint16 metres * 256.
 """
 from __future__ import annotations
 
+import io as io_lib
 import os
+import pickle
+import zipfile
 from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
+
+try:  # numpy >= 2
+    from numpy._core.multiarray import _reconstruct
+except ImportError:  # numpy 1.x
+    from numpy.core.multiarray import _reconstruct
 
 from jaxdepth.data import calib as calib_lib
 from jaxdepth.data import io
@@ -89,7 +97,33 @@ def velodyne_depth(data_path: str, line: SplitLine, cache: Dict = None,
     P, shape = _date_calib(data_path, date, cache)
     scan = os.path.join(data_path, line.folder, "velodyne_points", "data",
                         f"{line.frame_index:010d}.bin")
-    return project_velodyne(io.read_velodyne(scan), P, shape, vel_depth)
+    points = io.read_velodyne(scan)
+    if not len(points):
+        raise DataError("velodyne scan has no point (0 bytes)", scan)
+    depth = project_velodyne(points, P, shape, vel_depth)
+    if not _has_valid_pixel(depth):
+        # An empty map would be written and only fail (without a file name) at evaluation.
+        raise DataError(f"none of the {len(points)} points of the velodyne scan lands in "
+                        f"camera 2's {shape[1]}x{shape[0]} image with a finite depth > 0",
+                        scan)
+    return depth
+
+
+def _has_valid_pixel(depth: np.ndarray) -> bool:
+    return bool(np.any(np.isfinite(depth) & (depth > 0)))
+
+
+def check_gt_maps(depths: Sequence[np.ndarray], lines: Sequence[SplitLine], source: str
+                  ) -> None:
+    """DataError naming `source` (the ground-truth file) and the split line of the first
+    map without a valid (finite, > 0) pixel, or when maps and lines differ in number."""
+    if len(depths) != len(lines):
+        raise DataError(f"{len(depths)} ground-truth maps for {len(lines)} split lines "
+                        f"({lines[0].source if lines else 'no split line'})", source)
+    for i, (depth, line) in enumerate(zip(depths, lines)):
+        if not _has_valid_pixel(np.asarray(depth)):
+            raise DataError(f"map {i} (split line {line.source}:{line.line} '{line}') has no "
+                            "valid ground-truth pixel", source)
 
 
 def improved_depth(data_path: str, line: SplitLine) -> np.ndarray:
@@ -108,8 +142,14 @@ def export_gt_depths(data_path, lines: Sequence[SplitLine], gt: str = "velodyne"
     out = []
     for line in lines:
         try:
-            out.append(velodyne_depth(data_path, line, cache) if gt == "velodyne"
-                       else improved_depth(data_path, line))
+            if gt == "velodyne":
+                out.append(velodyne_depth(data_path, line, cache))
+            else:
+                out.append(improved_depth(data_path, line))
+                if not _has_valid_pixel(out[-1]):
+                    raise DataError("ground-truth PNG has no valid pixel (all 0)", os.path.join(
+                        data_path, line.folder, "proj_depth", "groundtruth", "image_02",
+                        f"{line.frame_index:010d}.png"))
         except DataError as err:
             # Re-raised with the split line that asked for the file.
             raise type(err)(f"{line}: {err}", line.source, line.line) from err
@@ -121,15 +161,89 @@ def save_gt_depths(path, depths: Sequence[np.ndarray]) -> None:
     data = np.empty(len(depths), dtype=object)
     for i, d in enumerate(depths):
         data[i] = np.asarray(d, np.float32)
-    os.makedirs(os.path.dirname(os.path.abspath(os.fspath(path))), exist_ok=True)
-    np.savez_compressed(path, data=data)
+    path = os.path.abspath(os.fspath(path))
+    if not path.endswith(".npz"):
+        path += ".npz"             # what np.savez_compressed(name) does
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    # temp file + rename: an interrupted export never leaves a truncated .npz at `path`
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "wb") as fh:   # a file object: np.savez would append '.npz' to a name
+            np.savez_compressed(fh, data=data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+class _NumpyOnlyUnpickler(pickle.Unpickler):
+    """Unpickles numpy arrays and nothing else.
+
+    An object array in a .npy is a pickle, and a pickle can name any callable (an element
+    whose `__reduce__` returns `(os.system, ...)` runs it on load). Only the three globals
+    numpy writes for arrays of arrays are resolved, to numpy's own objects (whatever module
+    name the file spells: numpy.core in numpy 1.x files, numpy._core in 2.x); every other
+    global is refused before anything is called."""
+
+    _ALLOWED = {("numpy.core.multiarray", "_reconstruct"),
+                ("numpy._core.multiarray", "_reconstruct"),
+                ("numpy", "ndarray"), ("numpy", "dtype")}
+
+    def find_class(self, module, name):
+        if (module, name) not in self._ALLOWED:
+            raise pickle.UnpicklingError(f"refused to load '{module}.{name}'")
+        if name == "_reconstruct":
+            return _reconstruct
+        return getattr(np, name)
+
+
+def _read_npy(f) -> np.ndarray:
+    """One .npy member: plain arrays by numpy (no pickle), object arrays by the restricted
+    unpickler."""
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        _, _, dtype = np.lib.format.read_array_header_1_0(f)
+    else:
+        _, _, dtype = np.lib.format.read_array_header_2_0(f)
+    if not dtype.hasobject:
+        f.seek(0)
+        return np.lib.format.read_array(f, allow_pickle=False)
+    obj = _NumpyOnlyUnpickler(f, encoding="latin1").load()
+    if not isinstance(obj, np.ndarray):
+        raise pickle.UnpicklingError(f"holds a {type(obj).__name__}, not an array")
+    return obj
 
 
 def load_gt_depths(path) -> List[np.ndarray]:
-    """Reads a `gt_depths.npz` (jaxdepth's or Monodepth2's) into a list of (H, W) float32."""
-    with np.load(path, allow_pickle=True, encoding="latin1") as f:
-        data = f["data"]
-    return [np.asarray(d, np.float32) for d in data]
+    """Reads a `gt_depths.npz` (jaxdepth's or Monodepth2's) into a list of (H, W) float32.
+
+    `data` is either an (N, H, W) array or Monodepth2's 1-D object array of per-image maps
+    (a pickle inside the npz); the latter is read without executing anything it names
+    (`_NumpyOnlyUnpickler`), so a crafted file is refused, not run."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise DataError("no such ground-truth file (export one with bin/export_gt_depth.py)",
+                        path)
+    try:
+        with zipfile.ZipFile(path) as z:
+            member = "data.npy"
+            if member not in z.namelist():
+                raise DataError(f"no 'data' array (holds {sorted(z.namelist())[:5]}); "
+                                "expected Monodepth2's gt_depths.npz format", path)
+            with z.open(member) as f:
+                data = _read_npy(io_lib.BytesIO(f.read()))
+    except (pickle.UnpicklingError, zipfile.BadZipFile, ValueError, EOFError, TypeError,
+            AttributeError) as err:
+        if isinstance(err, DataError):
+            raise
+        raise DataError(f"not a ground-truth depth file this loader accepts ({err}); only "
+                        "numpy arrays are read from it, nothing it names is run. Re-export it "
+                        "with bin/export_gt_depth.py", path) from None
+    maps = list(data) if data.ndim in (1, 3) else None
+    if maps is None or not all(isinstance(d, np.ndarray) and d.ndim == 2
+                               and d.dtype.kind in "fiu" for d in maps):
+        raise DataError("'data' must hold one 2-D numeric depth map per image", path)
+    return [np.asarray(d, np.float32) for d in maps]
 
 
 def export_split(data_path, output, split: str = "", split_file: str = "",
@@ -140,6 +254,9 @@ def export_split(data_path, output, split: str = "", split_file: str = "",
         raise ValueError("give exactly one of split (a shipped split name) or split_file")
     path = shipped_split_file(split) if split else split_file
     lines, _ = read_split_file(path)
+    if not lines:
+        raise DataError("the split file has no sample line (empty, or only blank and '#' "
+                        "lines)", path)
     if gt == "auto":
         gt = DEFAULT_GT.get(split, "velodyne")
     depths = export_gt_depths(data_path, lines, gt)

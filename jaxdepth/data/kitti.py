@@ -1,9 +1,10 @@
 """KITTI raw and KITTI odometry datasets read through Monodepth2's split files.
 
-Raw layout (methods.md §1.11): `<data>/<date>/<date>_drive_<NNNN>_sync/image_0{2,3}/data/
-<10 digits>.{jpg,png}`, calibration in `<data>/<date>/calib_{cam_to_cam,velo_to_cam,
-imu_to_velo}.txt`, `oxts/data/<10 digits>.txt`, `image_0x/timestamps.txt`, improved ground
-truth in `proj_depth/groundtruth/image_0x/`, synthetic material ids in `material_0x/data/`.
+Raw layout (as Monodepth2's kitti_dataset.py):
+`<data>/<date>/<date>_drive_<NNNN>_sync/image_0{2,3}/data/<10 digits>.{jpg,png}`,
+calibration in `<data>/<date>/calib_{cam_to_cam,velo_to_cam,imu_to_velo}.txt`,
+`oxts/data/<10 digits>.txt`, `image_0x/timestamps.txt`, improved ground truth in
+`proj_depth/groundtruth/image_0x/`, synthetic material ids in `material_0x/data/`.
 Odometry layout: `<data>/sequences/<NN>/image_{2,3}/<06d>.{png,jpg}`, `calib.txt` (P0..P3),
 `times.txt`, and `<data>/poses/<NN>.txt`.
 
@@ -23,7 +24,8 @@ import numpy as np
 from jaxdepth.data import calib as C
 from jaxdepth.data import gt_export, io
 from jaxdepth.data.augment import AugmentSettings, sample_rng
-from jaxdepth.data.errors import CalibrationError, DataError, MissingFrameError, SplitFileError
+from jaxdepth.data.errors import (CalibrationError, DataError, ImageError, MissingFrameError,
+                                  SplitFileError)
 from jaxdepth.data.sample import Sample, prepare_sample
 from jaxdepth.data.splits import SplitLine, parse_split_lines, read_split_file
 from jaxdepth.data.superpixels import SuperpixelSettings, superpixels_for_image
@@ -71,10 +73,16 @@ class _SplitDataset:
         else:
             lines, errors = parse_split_lines(split_lines, "<split_lines>",
                                               skip_bad=self.skip_bad_samples)
+        if split_file is not None and not lines and not errors:
+            raise SplitFileError("the split file has no sample line (empty, or only blank "
+                                 "and '#' lines)", split_file)
         for err in errors:
             self._record(None, str(err), str(err))
         self.img_ext = img_ext if img_ext else self._detect_ext(lines)
         self.lines = self._prescan(lines) if check_files else lines
+        if split_file is not None and not self.lines:
+            raise DataError(f"no usable sample: all {len(self.bad_samples)} line(s) were "
+                            f"skipped; first: {self.bad_samples[0][1]}", split_file)
         if self.bad_samples:
             log.warning("%s: skipped %d bad sample(s); first: %s", type(self).__name__,
                         len(self.bad_samples), self.bad_samples[0][1])
@@ -139,6 +147,19 @@ class _SplitDataset:
         if not self._dirs.exists(path):
             raise MissingFrameError(f"{what} of '{line}' is missing: {path}", line.source,
                                     line.line)
+
+    def _check_frame_sizes(self, line: SplitLine, frames, expected=None, source=None):
+        """ImageError naming the frame's file unless every frame is `expected` = (W, H)
+        (the calibration's image size, named by `source`), by default the target's size:
+        the frames of a sample are stacked and warped into each other pixel for pixel."""
+        if expected is None:
+            expected, source = frames[0].shape[1::-1], "the size of the target frame"
+        for fid, img in zip(self.frame_ids, frames):
+            h, w = img.shape[:2]
+            if (w, h) != tuple(expected):
+                what = "target frame" if fid == 0 else f"frame {fid:+d}"
+                raise ImageError(f"{what} is {w}x{h} pixels, expected {expected[0]}x"
+                                 f"{expected[1]} ({source})", self.image_path(line, fid))
 
     # -- samples
     def get_sample(self, index: int, rng: Optional[np.random.Generator] = None) -> Sample:
@@ -302,12 +323,14 @@ class KITTIRawDataset(_SplitDataset):
     def _read(self, line: SplitLine) -> dict:
         cam = _RAW_CAMERA[line.side]
         frames = [io.read_rgb(self.image_path(line, fid)) for fid in self.frame_ids]
-        h0, w0 = frames[0].shape[:2]
         cal, P = self._calib(line), self._projection(line)
         size = cal.get(f"S_rect_0{cam}")
-        if size is not None and (round(size[0]), round(size[1])) != (w0, h0):
-            raise CalibrationError(f"S_rect_0{cam} = {size.tolist()} but the image is "
-                                   f"{w0}x{h0}", cal["path"])
+        if size is None:
+            self._check_frame_sizes(line, frames)
+        else:
+            self._check_frame_sizes(line, frames, (round(size[0]), round(size[1])),
+                                    f"S_rect_0{cam} of {cal['path']}")
+        h0, w0 = frames[0].shape[:2]
         K = (C.intrinsics_from_projection(P) if self.intrinsics == "calib"
              else C.normalised_intrinsics(w0, h0))
         out = {"frames": frames, "K": K}
@@ -398,6 +421,7 @@ class KITTIOdometryDataset(_SplitDataset):
 
     def _read(self, line: SplitLine) -> dict:
         frames = [io.read_rgb(self.image_path(line, fid)) for fid in self.frame_ids]
+        self._check_frame_sizes(line, frames)
         h0, w0 = frames[0].shape[:2]
         P = self._projection(line)
         K = (C.intrinsics_from_projection(P) if self.intrinsics == "calib"

@@ -14,6 +14,7 @@ import numpy as np
 from jaxdepth.data import augment
 from jaxdepth.data.batch import Batch
 from jaxdepth.data.calib import scale_intrinsics
+from jaxdepth.data.errors import DataError
 from jaxdepth.data.superpixels import relabel_consecutive
 
 
@@ -65,7 +66,10 @@ def prepare_sample(frames: Sequence[np.ndarray], K_native: np.ndarray, width: in
     h0, w0 = frames[0].shape[:2]
     for f in frames:
         if f.shape[:2] != (h0, w0):
-            raise ValueError(f"frames of one sample differ in size: {f.shape} vs {(h0, w0)}")
+            # A DataError (a ValueError), so that --skip_bad_samples skips such a sample; the
+            # datasets check sizes themselves first to name the file and split line.
+            raise DataError(f"frames of one sample differ in size: {f.shape[:2]} vs the "
+                            f"target's {(h0, w0)}")
     imgs = np.stack([augment.resize_image(f, width, height) for f in frames])
     K = scale_intrinsics(K_native, (w0, h0), (width, height))
     labels = [augment.resize_nearest(m, width, height) for m in (depth, material, superpixels)

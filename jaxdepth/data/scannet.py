@@ -9,7 +9,7 @@ Layout of one scene folder `<root>/<scene>/`:
     intrinsic/intrinsic_depth.txt   4 x 4, for the depth resolution
     <scene>_vh_clean_2.ply          the ground-truth mesh
 
-Protocol (VDN §4.1, methods.md §3.6): every 10th frame is a target; its sources are the
+Protocol (VDN §4.1): every 10th frame is a target; its sources are the
 nearest frames backward and forward in time (searching outward from the target) whose pose
 relative to the target has a translation in [5, 10] cm and a rotation of at most 5 degrees.
 Frames with invalid poses are skipped and counted; a target without a qualifying source on

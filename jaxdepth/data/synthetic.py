@@ -57,13 +57,16 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import json
 import os
+import shutil
 import time as _time
 
 import numpy as np
 import tqdm
 
 from jaxdepth.data import synthetic_kitti as kf
+from jaxdepth.data.errors import DataError
 from jaxdepth.data import synthetic_render as sr
 from jaxdepth.data import synthetic_textures as tx
 from jaxdepth.data.synthetic_street import build_street
@@ -229,10 +232,108 @@ def velodyne_scan(scene: sr.Scene, velo_to_world, time: float = 0.0) -> np.ndarr
                          VELO_MAX_RANGE, REFLECTANCE)
 
 
+# ----------------------------------------------------------------------------- output folder
+
+MANIFEST = "synthetic.json"   # what a folder holds: generator kind, settings, top-level entries
+
+
+def read_manifest(out_dir: str):
+    """The manifest of a generated folder, or None when there is none."""
+    path = os.path.join(out_dir, MANIFEST)
+    if not os.path.isfile(path):
+        return None
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            manifest = json.load(fh)
+    except (OSError, ValueError) as err:
+        raise DataError(f"unreadable manifest ({err}); delete the folder or choose another "
+                        "one", path) from None
+    if not isinstance(manifest, dict) or "kind" not in manifest:
+        raise DataError("not a jaxdepth synthetic-data manifest", path)
+    return manifest
+
+
+def write_manifest(out_dir: str, kind: str, settings: dict, complete: bool) -> None:
+    """Records what `out_dir` holds (deterministic bytes: same settings, same file)."""
+    entries = sorted(set(os.listdir(out_dir)) | {MANIFEST}) if complete else []
+    text = json.dumps({"kind": kind, "settings": settings, "complete": bool(complete),
+                       "entries": entries}, indent=2, sort_keys=True) + "\n"
+    kf.write_text(os.path.join(out_dir, MANIFEST), text)
+
+
+def prepare_output_dir(out_dir: str, kind: str, settings: dict, overwrite: bool = False) -> None:
+    """Makes `out_dir` ready for a synthetic dataset, never mixing two datasets' frames.
+
+    Absent or empty: created. Holding the dataset of the same kind and settings: kept (the
+    generator rewrites the same bytes). Holding a jaxdepth synthetic dataset with other
+    settings: refused, or with `overwrite` replaced (its own entries deleted first). Holding
+    anything else (another dataset, stray files): refused, whatever `overwrite` says.
+    """
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise DataError("is a file, not a folder", out_dir)
+    present = sorted(os.listdir(out_dir)) if os.path.isdir(out_dir) else []
+    if not present:
+        os.makedirs(out_dir, exist_ok=True)
+        return
+    manifest = read_manifest(out_dir)
+    if manifest is None:
+        more = f" and {len(present) - 1} more" if len(present) > 1 else ""
+        raise DataError(f"holds {present[0]!r}{more} and is not a jaxdepth synthetic dataset "
+                        f"(no {MANIFEST}): new frames would mix with what is there; choose an "
+                        "empty or new folder", out_dir)
+    if manifest["kind"] == kind and manifest.get("settings") == settings:
+        return
+    old = f"a synthetic {manifest['kind']} dataset ({_describe_settings(manifest)})"
+    if not overwrite:
+        raise DataError(f"holds {old}, not the {kind} data asked for "
+                        f"({_describe_settings({'settings': settings})}): pass --overwrite to "
+                        "replace it, or choose another folder", out_dir)
+    ours = set(manifest.get("entries") or []) if manifest.get("complete") else set(present)
+    foreign = [e for e in present if e not in ours]
+    if foreign:
+        raise DataError(f"holds {old} and also {foreign[0]!r}, which it did not write; "
+                        "refusing to delete it: choose another folder", out_dir)
+    for entry in present:      # the manifest last, so an interrupted delete stays recognised
+        if entry != MANIFEST:
+            path = os.path.join(out_dir, entry)
+            shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+    os.remove(os.path.join(out_dir, MANIFEST))
+
+
+def _describe_settings(manifest: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in sorted((manifest.get("settings") or {}).items()))
+
+
+# Bytes per frame measured on the generator's output at 640x192 (PNG): image 1.24 B/px,
+# depth 0.80 B/px, material 0.07 B/px, a velodyne scan ~0.91 MB whatever the image size;
+# JPEG images ~0.3 B/px. Only used to tell the user what a generation will cost.
+_BYTES_PER_PIXEL = {".png": 1.24 + 0.80 + 0.07, ".jpg": 0.30 + 0.80 + 0.07}
+_SCAN_BYTES = 0.91e6
+
+
+def estimate_driving_bytes(num_sequences: int, frames_per_sequence: int, width: int,
+                           height: int, jpg: bool = False, right_camera: bool = False) -> float:
+    """Approximate size on disk of `write_driving_dataset` with these arguments (bytes)."""
+    cams = 2 if right_camera else 1
+    per_frame = cams * width * height * _BYTES_PER_PIXEL[".jpg" if jpg else ".png"]
+    return num_sequences * frames_per_sequence * (per_frame + _SCAN_BYTES)
+
+
+def describe_driving_dataset(num_sequences: int, frames_per_sequence: int, width: int,
+                             height: int, jpg: bool = False, right_camera: bool = False) -> str:
+    """'8 sequences x 60 frames (480 frames) at 640x192, about 570 MB'."""
+    size = estimate_driving_bytes(num_sequences, frames_per_sequence, width, height, jpg,
+                                  right_camera)
+    return (f"{num_sequences} sequences x {frames_per_sequence} frames "
+            f"({num_sequences * frames_per_sequence} frames) at {width}x{height}, about "
+            f"{size / 1e6:.0f} MB")
+
+
 def write_driving_dataset(out_dir: str, *, num_sequences: int = 6, frames_per_sequence: int = 40,
                           width: int = 640, height: int = 192, seed: int = 0, jpg: bool = False,
                           right_camera: bool = False, val_sequences: int = 1,
-                          test_sequences: int = 1, progress: bool = True) -> dict:
+                          test_sequences: int = 1, progress: bool = True,
+                          overwrite: bool = False) -> dict:
     """Write `num_sequences` drives of `frames_per_sequence` frames in KITTI raw layout.
 
     Sequences are split whole: the last `test_sequences` are test, the `val_sequences`
@@ -240,12 +341,20 @@ def write_driving_dataset(out_dir: str, *, num_sequences: int = 6, frames_per_se
     test lines for every frame (side 'l'); with right_camera, train / val also get 'r' lines.
     Same arguments -> byte-identical files. Returns a summary: paths, counts, K (3, 3), the
     calibration, per sequence the poses (road frame) and `world_to_mercator`, and timings.
+    `out_dir` must be empty, absent or hold this very dataset; another synthetic dataset there
+    is replaced only with `overwrite`, anything else is refused (`prepare_output_dir`).
     """
     if num_sequences <= val_sequences + test_sequences or min(val_sequences, test_sequences) < 0:
         raise ValueError(f"num_sequences={num_sequences} must exceed val_sequences="
                          f"{val_sequences} + test_sequences={test_sequences}")
     if frames_per_sequence < 3:
         raise ValueError(f"frames_per_sequence must be >= 3, got {frames_per_sequence}")
+    settings = dict(num_sequences=num_sequences, frames_per_sequence=frames_per_sequence,
+                    width=width, height=height, seed=seed, jpg=bool(jpg),
+                    right_camera=bool(right_camera), val_sequences=val_sequences,
+                    test_sequences=test_sequences)
+    prepare_output_dir(out_dir, "driving", settings, overwrite)
+    write_manifest(out_dir, "driving", settings, complete=False)
     ext = ".jpg" if jpg else ".png"
     date_dir = os.path.join(out_dir, DATE)
     kf.makedirs(date_dir, os.path.join(out_dir, "splits"))
@@ -316,6 +425,7 @@ def write_driving_dataset(out_dir: str, *, num_sequences: int = 6, frames_per_se
         split_paths[split] = os.path.join(out_dir, "splits", f"{split}_files.txt")
         kf.write_text(split_paths[split], "".join(line + "\n" for line in lines))
         counts[split] = len(lines)
+    write_manifest(out_dir, "driving", settings, complete=True)
     frames = num_sequences * frames_per_sequence
     return dict(out_dir=out_dir, date=DATE, width=width, height=height, K=calib.K.copy(),
                 calib=calib, sequences=sequences, splits=split_paths, counts=counts,

@@ -16,7 +16,9 @@ Checkpoints on disk: `save_variables` / `load_variables` use one `.npz` whose ke
 from __future__ import annotations
 
 import pathlib
+import pickle
 import re
+import zipfile
 from typing import Dict, Mapping, Optional, Sequence, Tuple
 
 import jax
@@ -272,8 +274,26 @@ def load_variables(path) -> dict:
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"load_variables: no such file {path}")
-    with np.load(path, allow_pickle=False) as data:
-        return _unflatten({tuple(k.split("/")): data[k] for k in data.files})
+    return _unflatten({tuple(k.split("/")): v for k, v in _read_npz(path).items()})
+
+
+def _read_npz(path: pathlib.Path) -> Dict[str, np.ndarray]:
+    """{name: array} of an .npz; DataError naming the file when it is not a complete .npz
+    of plain arrays (garbage, truncated, or holding pickled objects, which are never
+    unpickled)."""
+    from jaxdepth.data.errors import DataError
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if not hasattr(data, "files"):
+                raise ValueError("a single .npy array, not an .npz archive")
+            return {k: data[k] for k in data.files}
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as err:
+        reason = " ".join(str(err).split()) or type(err).__name__
+        if "pickle" in reason.lower():   # numpy's text advises unpickling: not an option here
+            reason = "numpy finds pickled data in it, and jaxdepth never unpickles a file"
+        raise DataError(f"not a readable .npz of plain arrays ({reason}); garbage or "
+                        "truncated?", str(path)) from None
 
 
 def load_state_dict(path) -> Dict[str, np.ndarray]:
@@ -282,8 +302,7 @@ def load_state_dict(path) -> Dict[str, np.ndarray]:
     if not path.is_file():
         raise FileNotFoundError(f"no such checkpoint file {path}")
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
+        return _read_npz(path)
     if path.suffix not in (".pth", ".pt"):
         raise ValueError(f"{path}: expected a .pth, .pt or .npz state dict")
     try:
@@ -293,7 +312,17 @@ def load_state_dict(path) -> Dict[str, np.ndarray]:
             f"reading {path} needs PyTorch, which is an optional extra. Install it, or save "
             "the state dict as .npz where torch is available: numpy.savez('model.npz', **{k: "
             "numpy.asarray(v) for k, v in torch.load(path, weights_only=True).items()})") from e
-    obj = torch.load(path, map_location="cpu", weights_only=True)
+    from jaxdepth.data.errors import DataError
+
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # weights_only=True refuses every global but tensors' own: no code from the file runs.
+        raise DataError("refused: not a plain PyTorch state dict (its pickle names objects "
+                        "other than tensors, or is not a pickle at all)", str(path)) from None
+    except (RuntimeError, EOFError, OSError, ValueError) as err:
+        first = (str(err).splitlines() or [type(err).__name__])[0]
+        raise DataError(f"not a readable PyTorch file, truncated? ({first})", str(path)) from None
     if isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
         obj = obj["state_dict"]
     if not isinstance(obj, dict):
@@ -335,7 +364,9 @@ def convert_checkpoint(input_path, output, num_layers: Optional[int] = None,
 
     A file goes to `output` if that ends in .npz, else to output/{encoder,depth,pose}.npz by
     kind. A folder's encoder / depth / pose_encoder / pose (.pth, .pt or .npz) go to
-    output/<same name>.npz, ResNet settings read from the weights. Returns the written paths.
+    output/<same name>.npz, ResNet settings read from the weights, and the training size
+    stored in encoder.pth (height, width, use_stereo) to output/monodepth2.json. Returns the
+    written paths.
     """
     src, out = pathlib.Path(input_path), pathlib.Path(output)
     if src.is_dir():
@@ -347,9 +378,21 @@ def convert_checkpoint(input_path, output, num_layers: Optional[int] = None,
             parts += [(name, files[0])] if files else []
         if not parts:
             raise FileNotFoundError(f"{src}: no {'/'.join(MONODEPTH2_PARTS)}.pth (or .npz) here")
-        return [save_variables(out / f"{name}.npz",
-                               convert_state_dict(load_state_dict(f), num_layers)[1])
-                for name, f in parts]
+        written, meta = [], {}
+        for name, f in parts:
+            sd = load_state_dict(f)
+            if name == "encoder":
+                meta = {k: np.asarray(sd[k]).item() for k in sorted(_METADATA_KEYS) if k in sd}
+            written.append(save_variables(out / f"{name}.npz",
+                                          convert_state_dict(sd, num_layers)[1]))
+        if meta:
+            # The training size Monodepth2 keeps in encoder.pth: evaluation and inference
+            # resize to it (models.pretrained.load_monodepth2_folder reads this file).
+            import json
+
+            (out / "monodepth2.json").write_text(json.dumps(meta, indent=2) + "\n")
+            written.append(out / "monodepth2.json")
+        return written
     kind, variables = convert_state_dict(load_state_dict(src), num_layers, num_input_images)
     if out.suffix != ".npz":
         out = out / f"{'encoder' if kind == 'resnet' else kind}.npz"

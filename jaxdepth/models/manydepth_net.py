@@ -1,4 +1,4 @@
-"""ManyDepth (Watson et al., CVPR 2021; methods.md §6.5): a multi-frame depth network whose
+"""ManyDepth (Watson et al., CVPR 2021): a multi-frame depth network whose
 encoder fuses an adaptive cost volume at 1/4 resolution, trained with a single-frame
 Monodepth2 teacher and a shared pose network.
 

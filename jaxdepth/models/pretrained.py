@@ -12,6 +12,7 @@ from typing import Mapping
 import jax
 import numpy as np
 
+from jaxdepth.data.errors import DataError
 from jaxdepth.models.convert import load_variables
 
 
@@ -82,3 +83,134 @@ def apply_imagenet_weights(state: dict, path: str, num_layers: int = 18,
             stats[net] = dict(stats[net])
             stats[net][part] = _graft(stats[net][part], var["batch_stats"], where)
     return {**state, "params": params, "batch_stats": stats}
+
+
+# ----------------------------------------------------------------- Monodepth2 weights folders
+
+# The files of a Monodepth2 weights folder (models/weights_N), in the order they are read;
+# each as .pth / .pt (PyTorch, read with weights_only=True) or .npz (a numpy state dict, or
+# bin/convert_weights.py's converted variables).
+MONODEPTH2_DEPTH_PARTS = ("encoder", "depth")
+MONODEPTH2_POSE_PARTS = ("pose_encoder", "pose")
+MONODEPTH2_META_FILE = "monodepth2.json"   # training size, beside converted .npz files
+_WEIGHT_EXTS = (".pth", ".pt", ".npz")
+
+
+def monodepth2_part(folder, name: str):
+    """Path of `<folder>/<name>.pth|.pt|.npz` (the first that exists), or None."""
+    for ext in _WEIGHT_EXTS:
+        path = os.path.join(folder, name + ext)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def is_monodepth2_folder(path) -> bool:
+    """True for a folder holding a Monodepth2 depth model (encoder and depth weights)."""
+    return os.path.isdir(path) and all(monodepth2_part(path, n) for n in MONODEPTH2_DEPTH_PARTS)
+
+
+def _read_part(path: str):
+    """(state dict or None, converted variables or None, metadata) of one weights file."""
+    from jaxdepth.models import convert
+
+    if path.endswith(".npz"):
+        with np.load(path, allow_pickle=False) as data:
+            keys = list(data.files)
+        if keys and all(k.split("/")[0] in ("params", "batch_stats") for k in keys):
+            return None, load_variables(path), {}
+    try:
+        sd = convert.load_state_dict(path)
+    except ImportError as err:
+        # torch is an optional extra; its absence is the user's setup, said in one line.
+        raise DataError(str(err).split(f"{path} ", 1)[-1], path) from None
+    meta = {k: sd.pop(k) for k in ("height", "width", "use_stereo") if k in sd}
+    return sd, None, meta
+
+
+def _depth_heads(state_dict) -> int:
+    """Number of disparity heads (scales) of a Monodepth2 depth.pth state dict."""
+    return sum(1 for k in state_dict if k.endswith(".conv.weight") and
+               k.startswith("decoder.") and int(k.split(".")[1]) >= 10)
+
+
+def load_monodepth2_folder(path) -> dict:
+    """A Monodepth2 weights folder as jaxdepth `Monodepth2Net` variables.
+
+    Returns dict: 'variables' ({'params', 'batch_stats'} with 'depth' / 'encoder', 'decoder'
+    and, when pose_encoder and pose are present, 'pose'), 'height', 'width' (the training
+    size stored in encoder.pth, or in monodepth2.json beside converted .npz files),
+    'use_stereo', 'num_layers', 'pose_num_layers' (None without pose weights), 'scales'
+    and 'files' (what was read)."""
+    from jaxdepth.models import convert
+
+    path = os.fspath(path)
+    files = {n: monodepth2_part(path, n) for n in MONODEPTH2_DEPTH_PARTS + MONODEPTH2_POSE_PARTS}
+    missing = [n for n in MONODEPTH2_DEPTH_PARTS if files[n] is None]
+    if missing:
+        raise FileNotFoundError(f"{path}: no {' / '.join(m + '.pth' for m in missing)} (a "
+                                "Monodepth2 weights folder holds encoder.pth and depth.pth)")
+    has_pose = files["pose_encoder"] is not None and files["pose"] is not None
+    params, stats, meta, out = {"depth": {}}, {"depth": {}}, {}, {}
+    try:
+        sd, var, meta = _read_part(files["encoder"])
+        if var is None:
+            out["num_layers"], _ = convert.infer_resnet_config(sd)
+            var = convert.resnet_from_torch(sd, out["num_layers"])
+        else:
+            out["num_layers"] = _resnet_depth(var)
+        params["depth"]["encoder"], stats["depth"]["encoder"] = var["params"], var["batch_stats"]
+        sd, var, _ = _read_part(files["depth"])
+        if var is None:
+            scales = tuple(range(_depth_heads(sd)))
+            var = convert.depth_decoder_from_torch(sd, scales)
+        else:
+            scales = tuple(sorted(int(k[len("head_"):]) for k in var["params"]
+                                  if k.startswith("head_")))
+        params["depth"]["decoder"] = var["params"]
+        if has_pose:
+            sd, var, _ = _read_part(files["pose_encoder"])
+            if var is None:
+                out["pose_num_layers"], _ = convert.infer_resnet_config(sd)
+                var = convert.resnet_from_torch(sd, out["pose_num_layers"], num_input_images=2)
+            else:
+                out["pose_num_layers"] = _resnet_depth(var)
+            params["pose"] = {"encoder": var["params"]}
+            stats["pose"] = {"encoder": var["batch_stats"]}
+            sd, var, _ = _read_part(files["pose"])
+            params["pose"]["decoder"] = (convert.pose_decoder_from_torch(sd) if var is None
+                                         else var)["params"]
+    except DataError:
+        raise
+    except ValueError as err:
+        raise ValueError(f"{path}: not a Monodepth2 model jaxdepth can load: {err}") from None
+    if not meta:
+        meta_file = os.path.join(path, MONODEPTH2_META_FILE)
+        if os.path.isfile(meta_file):
+            import json
+
+            with open(meta_file) as f:
+                meta = json.load(f)
+    if "height" not in meta or "width" not in meta:
+        raise ValueError(f"{files['encoder']}: no training size (height / width); Monodepth2's "
+                         f"encoder.pth stores it: convert the .pth folder again with "
+                         f"bin/convert_weights.py, which writes {MONODEPTH2_META_FILE}")
+    out.update(variables={"params": params, "batch_stats": stats},
+               height=int(np.asarray(meta["height"])), width=int(np.asarray(meta["width"])),
+               use_stereo=bool(np.asarray(meta.get("use_stereo", False))),
+               pose_num_layers=out.get("pose_num_layers"), scales=scales,
+               files=[f for f in files.values() if f])
+    return out
+
+
+def _resnet_depth(variables) -> int:
+    """ResNet depth of converted `ResnetEncoder` variables, from its block names / layout."""
+    from jaxdepth.models.resnet import RESNET_LAYOUTS
+
+    names = variables["params"]
+    blocks = tuple(len({k for k in names if k.startswith(f"layer{s}_")}) for s in range(1, 5))
+    bottleneck = any("conv3" in v for k, v in names.items() if k.startswith("layer"))
+    for n, (layout, is_bottleneck) in RESNET_LAYOUTS.items():
+        if tuple(layout) == blocks and bottleneck == is_bottleneck:
+            return n
+    raise ValueError(f"encoder with blocks per stage {blocks} matches no ResNet")

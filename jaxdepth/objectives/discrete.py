@@ -1,4 +1,4 @@
-"""Discrete-disparity baseline (Johnston & Carneiro, CVPR 2020; methods.md §4.4).
+"""Discrete-disparity baseline (Johnston & Carneiro, CVPR 2020).
 
 The decoder head at every scale outputs N logits (N = 128 by default); a softmax over them is
 a distribution over N bin centres c_k = k / (N - 1), k = 0..N-1, spaced uniformly in the

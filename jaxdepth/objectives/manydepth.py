@@ -1,4 +1,4 @@
-"""The ManyDepth objective (Watson et al., CVPR 2021; methods.md §6.5): ManyDepthOutputs +
+"""The ManyDepth objective (Watson et al., CVPR 2021): ManyDepthOutputs +
 batch -> (loss, aux).
 
     loss = L_teacher + L_multi
@@ -144,7 +144,13 @@ def multi_frame_mask(outputs, height, width, min_depth=0.1, max_depth=100.0):
 
 
 def make_objective(cfg):
-    """Binds the config once (no option branches inside the loss)."""
-    return partial(manydepth_loss, **md2.loss_settings(cfg),
+    """Binds the config once (no option branches inside the loss). ManyDepth's reference
+    passes align_corners=True to every grid_sample, so its warps and cost volume always read
+    at the projected pixel: only --sampling=centers applies."""
+    settings = md2.loss_settings(cfg)
+    if settings.pop("sampling") is not geometry.sample_at_centers:
+        raise ValueError(f"manydepth: --sampling={cfg.loss.sampling} does not apply (its "
+                         "reference samples with align_corners=True); use --sampling=centers")
+    return partial(manydepth_loss, **settings,
                    consistency_weight=cfg.multiframe.consistency_weight,
                    multi_pose_gradient=cfg.multiframe.multi_pose_gradient)

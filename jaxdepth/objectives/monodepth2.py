@@ -1,7 +1,7 @@
 """The Monodepth2 objective: network outputs + batch -> (loss, aux).
 
 Godard et al., "Digging into self-supervised monocular depth estimation" (ICCV 2019), as
-specified in methods.md §1.5-§1.8:
+its reference code (trainer.py, layers.py) computes it:
 
 * full-resolution multi-scale: each decoder scale's sigmoid disparity is bilinearly upsampled
   (half-pixel centres, PyTorch's align_corners=False) to the training size, converted to depth
@@ -13,6 +13,14 @@ specified in methods.md §1.5-§1.8:
 * edge-aware smoothness on the mean-normalised sigmoid disparity at the scale's native
   resolution against the target image at that scale, weighted 1e-3 / 2^s;
 * total = mean over scales.
+
+The warps read at the projected pixel (grid_sample with align_corners=True, PyTorch 0.4.1's
+behaviour, on which the published models were trained). `loss_settings` binds --sampling
+once: `monodepth2_torch13` reads where Monodepth2's code reads on PyTorch >= 1.3
+(`geometry.monodepth2_torch13_coords`), for every objective built on these settings (this
+one, VDN, planes, the uncertainty baselines; ManyDepth refuses it, its reference passes
+align_corners=True). Nothing else changes: the disparity upsampling passes
+align_corners=False explicitly in Monodepth2, so it is the same on every PyTorch.
 
 The pose of source f is predicted from the temporally ordered pair and inverted for f < 0,
 or, with ground-truth poses (the ScanNet protocol, `pose_fn=ground_truth_poses`), read from
@@ -88,12 +96,13 @@ def identity_errors(images, alpha):
          for j in range(1, images.shape[1])], axis=-1)
 
 
-def reprojection_errors(images, depth, K, T, alpha):
-    """(B, H, W, S): photometric error of each source warped into the target with `depth`."""
+def reprojection_errors(images, depth, K, T, alpha, sampling=geometry.sample_at_centers):
+    """(B, H, W, S): photometric error of each source warped into the target with `depth`;
+    sampling: `geometry.SAMPLING` entry (where the warp reads, see `geometry.warp`)."""
     target = images[:, 0]
     errs = []
     for j in range(1, images.shape[1]):
-        warped, _ = geometry.warp(images[:, j], depth, K, T[:, j - 1])
+        warped, _ = geometry.warp(images[:, j], depth, K, T[:, j - 1], sampling)
         errs.append(photometric.reprojection_error(warped, target, alpha))
     return jnp.concatenate(errs, axis=-1)
 
@@ -106,10 +115,11 @@ def scale_image(batch, s):
 def monodepth2_loss(outputs: DepthPoseOutputs, batch, key, *, frame_ids, scales,
                     min_depth=0.1, max_depth=100.0, ssim_alpha=0.85,
                     disparity_smoothness=1e-3, automask=True, identity_noise=1e-5,
-                    pose_fn=predicted_poses):
+                    sampling=geometry.sample_at_centers, pose_fn=predicted_poses):
     """Monodepth2's training loss. Returns (loss scalar, aux dict of scalars).
 
-    pose_fn(outputs, batch, frame_ids) -> (B, F - 1, 4, 4) source poses (`POSE_SOURCES`)."""
+    pose_fn(outputs, batch, frame_ids) -> (B, F - 1, 4, 4) source poses (`POSE_SOURCES`);
+    sampling: where the warps read (`geometry.SAMPLING`, --sampling)."""
     images = batch.images
     _, _, height, width, _ = images.shape
     T = pose_fn(outputs, batch, frame_ids)
@@ -118,7 +128,7 @@ def monodepth2_loss(outputs: DepthPoseOutputs, batch, key, *, frame_ids, scales,
     total = 0.0
     for s, disp_s in zip(scales, outputs.disps):
         _, depth = geometry.disp_to_depth(upsample_to(disp_s, height, width), min_depth, max_depth)
-        reproj = reprojection_errors(images, depth, batch.K, T, ssim_alpha)
+        reproj = reprojection_errors(images, depth, batch.K, T, ssim_alpha, sampling)
         noise_key = jax.random.fold_in(key, s) if automask else None
         per_pixel, mask = photometric.min_reprojection(reproj, identity, noise_key, identity_noise)
         photo = jnp.mean(per_pixel)
@@ -147,12 +157,14 @@ def translation_norm(T):
 
 
 def loss_settings(cfg) -> dict:
-    """The photometric-loss keywords every objective built on Monodepth2's takes."""
+    """The photometric-loss keywords every objective built on Monodepth2's takes, with
+    --sampling bound here once to its `geometry.SAMPLING` coordinate transform."""
     return dict(frame_ids=tuple(cfg.data.frame_ids), scales=tuple(cfg.model.scales),
                 min_depth=cfg.model.min_depth, max_depth=cfg.model.max_depth,
                 ssim_alpha=cfg.loss.ssim_alpha,
                 disparity_smoothness=cfg.loss.disparity_smoothness,
-                automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise)
+                automask=cfg.loss.automask, identity_noise=cfg.loss.identity_noise,
+                sampling=geometry.SAMPLING[cfg.loss.sampling])
 
 
 def make_objective(cfg):

@@ -47,8 +47,10 @@ def scaled_error_nll(error, log_scale):
 
 def photometric_uncertainty_loss(outputs, batch, key, *, frame_ids, scales, min_depth=0.1,
                                  max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3,
-                                 automask=True, identity_noise=1e-5):
-    """outputs: `vdn.VDNOutputs` with `scales` = log sigma_hat. Returns (loss, aux scalars)."""
+                                 automask=True, identity_noise=1e-5,
+                                 sampling=geometry.sample_at_centers):
+    """outputs: `vdn.VDNOutputs` with `scales` = log sigma_hat; sampling: where the warps read
+    (`geometry.SAMPLING`). Returns (loss, aux scalars)."""
     images = batch.images
     _, _, height, width, _ = images.shape
     T = md2.source_poses(outputs.axisangle, outputs.translation, frame_ids)
@@ -58,7 +60,7 @@ def photometric_uncertainty_loss(outputs, batch, key, *, frame_ids, scales, min_
     for s, disp_s, log_scale_s in zip(scales, outputs.disps, outputs.scales):
         _, depth = geometry.disp_to_depth(md2.upsample_to(disp_s, height, width), min_depth,
                                           max_depth)
-        reproj = md2.reprojection_errors(images, depth, batch.K, T, ssim_alpha)
+        reproj = md2.reprojection_errors(images, depth, batch.K, T, ssim_alpha, sampling)
         nkey = jax.random.fold_in(key, s) if automask else None
         per_pixel, _ = photometric.min_reprojection(reproj, identity, nkey, identity_noise)
         nll = jnp.mean(scaled_error_nll(per_pixel, md2.upsample_to(log_scale_s, height, width)))

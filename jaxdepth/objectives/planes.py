@@ -92,9 +92,11 @@ def scale_free_normal_loss(coeffs, disp, labels, *, weight=0.01, kind="l1",
 
 def planes_loss(outputs: PlanesOutputs, batch, key, *, frame_ids, scales, smoothness_term,
                 normal_term=None, min_depth=0.1, max_depth=100.0, ssim_alpha=0.85,
-                disparity_smoothness=1e-3, automask=True, identity_noise=1e-5):
+                disparity_smoothness=1e-3, automask=True, identity_noise=1e-5,
+                sampling=geometry.sample_at_centers):
     """The combined loss. smoothness_term(disp, image, labels) and normal_term(coeffs, disp,
-    labels) (None: no normal loss) are bound at set-up. Returns (loss, aux scalars)."""
+    labels) (None: no normal loss) are bound at set-up; sampling: where the warps read
+    (`geometry.SAMPLING`). Returns (loss, aux scalars)."""
     images = batch.images
     _, _, height, width, _ = images.shape
     T = md2.source_poses(outputs.axisangle, outputs.translation, frame_ids)
@@ -106,7 +108,7 @@ def planes_loss(outputs: PlanesOutputs, batch, key, *, frame_ids, scales, smooth
     for k, (s, disp_s) in enumerate(zip(scales, outputs.disps)):
         _, depth = geometry.disp_to_depth(md2.upsample_to(disp_s, height, width), min_depth,
                                           max_depth)
-        reproj = md2.reprojection_errors(images, depth, batch.K, T, ssim_alpha)
+        reproj = md2.reprojection_errors(images, depth, batch.K, T, ssim_alpha, sampling)
         noise_key = jax.random.fold_in(key, s) if automask else None
         per_pixel, mask = photometric.min_reprojection(reproj, identity, noise_key, identity_noise)
         photo = jnp.mean(per_pixel)

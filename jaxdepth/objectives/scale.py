@@ -4,10 +4,10 @@ Self-supervision from monocular video fixes depth and pose only up to one common
 (review §2.1). Both terms pin the length of the *predicted translation* to a measured distance;
 the photometric loss then carries that scale into the depth network, which sees no extra input.
 
-* Velocity (Guizilini et al., CVPR 2020; review Eq. 5, methods.md §6.1): per (target, source)
+* Velocity (Guizilini et al., CVPR 2020; review Eq. 5): per (target, source)
   pair, L_v = | ||t_hat|| - |v| |dt| | with v the target frame's measured speed and dt the time
   between the two frames; mean over pairs and batch; weight 0.1 in PackNet.
-* GPS-to-scale (Chawla et al., ICRA 2021; review Eq. 6, methods.md §6.2): per pair the ratio
+* GPS-to-scale (Chawla et al., ICRA 2021; review Eq. 6): per pair the ratio
   s = ||G|| / ||t_hat||, G the displacement between the frames' GPS fixes in a local metric
   frame; L_g2s = (s - 1)^2 summed over the pairs, mean over the batch; optionally weighted by
   exp(epoch - num_epochs + 1) (the reference's schedule). s is also the running scale estimate:

@@ -1,4 +1,4 @@
-"""Self-teaching baseline (Poggi et al., CVPR 2020, "Self"; methods.md §4.2).
+"""Self-teaching baseline (Poggi et al., CVPR 2020, "Self").
 
 A student with VDN's two-decoder depth network (sigmoid disparity + a log-scale head) regresses
 the sigmoid disparity of a trained, frozen Monodepth2 teacher (its scale-0 output on the

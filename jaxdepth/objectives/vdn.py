@@ -115,16 +115,17 @@ def posterior_params(sigmoid_disp, scale, height, width, min_depth, max_depth):
 
 
 def sample_photometric(disp_sample, images, K, T, identity, noise_key, *, ssim_alpha=0.85,
-                       identity_noise=1e-5):
+                       identity_noise=1e-5, sampling=geometry.sample_at_centers):
     """Monodepth2's photometric term for one disparity sample.
 
     disp_sample: (B, H, W, 1) scaled disparity; images: (B, F, H, W, 3); K: (B, 3, 3);
     T: (B, F - 1, 4, 4); identity: (B, H, W, F - 1) identity errors or None (no automask).
     Returns (mean over all pixels of the per-pixel minimum reprojection, automask fraction).
     The identity noise uses the same key for every sample, so the samples differ only in depth.
+    sampling: where the warps read (`geometry.SAMPLING`).
     """
     depth = 1.0 / disp_sample
-    reproj = md2.reprojection_errors(images, depth, K, T, ssim_alpha)
+    reproj = md2.reprojection_errors(images, depth, K, T, ssim_alpha, sampling)
     key = noise_key if identity is not None else None
     per_pixel, mask = photometric.min_reprojection(reproj, identity, key, identity_noise)
     return jnp.mean(per_pixel), jnp.mean(mask)
@@ -227,7 +228,7 @@ def posterior_samples(outputs: VDNOutputs, key, height, width, min_depth, max_de
 def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior = VAMP_PRIOR,
              min_depth=0.1, max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3,
              automask=True, identity_noise=1e-5, num_samples=10, kl_weight=1e-2,
-             sample_batch=0, pose_fn=md2.predicted_poses):
+             sample_batch=0, sampling=geometry.sample_at_centers, pose_fn=md2.predicted_poses):
     """VDN's negative ELBO (module docstring). Returns (loss scalar, aux dict of scalars).
 
     All decoder scales are one vectorised computation: their full-resolution posteriors are
@@ -250,7 +251,8 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
 
     def per_scale(x, loc_s, scale_s, params_s, nkey):
         photo, mask = sample_photometric(x, images, batch.K, T, identity, nkey,
-                                         ssim_alpha=ssim_alpha, identity_noise=identity_noise)
+                                         ssim_alpha=ssim_alpha, identity_noise=identity_noise,
+                                         sampling=sampling)
         kl = sample_kl(x, loc_s, scale_s, low, high,
                        lambda v: prior.log_prob(v, params_s, low, high))
         return photo, kl, mask

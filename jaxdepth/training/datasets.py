@@ -34,8 +34,10 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
             return root
         from jaxdepth.data import synthetic_scannet
 
-        print(f"generating synthetic indoor scenes (ScanNet layout) in {root} ...")
         n = cfg.data.synthetic_sequences
+        print(f"--data_path={root} does not hold the synthetic indoor scenes: generating "
+              f"{n} rooms x {cfg.data.synthetic_frames} frames (ScanNet layout) there ...",
+              flush=True)
         synthetic_scannet.write_indoor_dataset(
             root, num_scenes=n, frames_per_scene=cfg.data.synthetic_frames,
             width=cfg.data.synthetic_width, height=cfg.data.synthetic_height,
@@ -45,7 +47,11 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
         return root
     from jaxdepth.data import synthetic
 
-    print(f"generating synthetic driving data in {root} ...")
+    print(f"--data_path={root} does not hold the synthetic driving data: generating "
+          + synthetic.describe_driving_dataset(
+              cfg.data.synthetic_sequences, cfg.data.synthetic_frames, cfg.data.synthetic_width,
+              cfg.data.synthetic_height, jpg=cfg.data.img_ext == ".jpg")
+          + " there ...", flush=True)
     synthetic.write_driving_dataset(
         root, num_sequences=cfg.data.synthetic_sequences,
         frames_per_sequence=cfg.data.synthetic_frames, width=cfg.data.synthetic_width,

@@ -1,4 +1,4 @@
-"""Pose evaluation (methods.md §1.14): ATE over 5-frame snippets with the reference's scale
+"""Pose evaluation (Monodepth2's evaluate_pose.py): ATE over 5-frame snippets with the reference's scale
 alignment, and the absolute scale of models trained with velocity or GPS.
 
 Protocol. Every consecutive pair [I_t, I_t+1] goes through the pose network in temporal order,

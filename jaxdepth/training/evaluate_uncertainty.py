@@ -1,5 +1,5 @@
-"""Uncertainty evaluation of a checkpoint: sparsification curves, AUSE / AURG (methods.md
-§4.1, `jaxdepth.sparsification`) and, on synthetic data, uncertainty by surface material.
+"""Uncertainty evaluation of a checkpoint: sparsification curves, AUSE / AURG (Poggi et al.
+2020, `jaxdepth.sparsification`) and, on synthetic data, uncertainty by surface material.
 
 Per image, on exactly the pixels and the median-scaled, clamped prediction of the depth
 evaluation (`metrics.evaluate_depth`): the method's uncertainty map (bilinearly resized to the

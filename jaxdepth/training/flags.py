@@ -7,9 +7,12 @@ comma-separated values (``--frame_ids=0,-1,1``). Only `config_from_flags` reads 
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
 
 from absl import flags
 
+from jaxdepth.data.splits import TRAIN_SPLITS
 from jaxdepth.training import config as cfg_lib
 
 FLAGS = flags.FLAGS
@@ -18,8 +21,8 @@ _HELP = {
     "dataset": "kitti | kitti_odom | synthetic | scannet (SensReader export, VDN protocol) | "
                "synthetic_scannet (indoor rooms in the ScanNet layout, generated when absent)",
     "data_path": "root of the KITTI raw tree (or where synthetic data is generated)",
-    "split": "split name: a folder with train_files.txt / val_files.txt under splits/ or "
-             "<data_path>/splits",
+    "split": "split name: a folder with train_files.txt / val_files.txt under splits/ "
+             "(shipped: " + ", ".join(TRAIN_SPLITS) + ") or <data_path>/splits",
     "train_split_file": "explicit training split file (overrides --split)",
     "val_split_file": "explicit validation split file (overrides --split)",
     "height": "training image height (multiple of 32)",
@@ -38,7 +41,10 @@ _HELP = {
     "num_layers": "depth encoder ResNet depth (18, 34, 50)",
     "pose_num_layers": "pose encoder ResNet depth (18, 34, 50), or 0 for the small PoseCNN "
                        "of Zhou et al. (Monodepth2's --pose_model_type posecnn)",
-    "weights_init": "ImageNet ResNet weights converted by bin/convert_weights.py; empty = scratch",
+    "weights_init": "ImageNet ResNet weights (.npz) converted by bin/convert_weights.py, or a "
+                    "converted Monodepth2 model folder; empty = scratch (Monodepth2's "
+                    "values: pretrained = weights/resnet<num_layers>_imagenet.npz, "
+                    "scratch = empty)",
     "scales": "decoder scales used in the loss",
     "min_depth": "minimum depth of the disparity range (m)",
     "max_depth": "maximum depth of the disparity range (m)",
@@ -47,7 +53,7 @@ _HELP = {
     "init_depth": "monodepth2 / vdn: initialise the disparity (location) heads' bias so that "
                   "a fresh network predicts about this depth (metres; 0 = Monodepth2's "
                   "initialisation, where the sigmoid starts at 0.5, i.e. about 2 min_depth)",
-    "method": "training objective: monodepth2",
+    "method": "training method: " + " | ".join(cfg_lib.METHODS),
     "ssim_alpha": "SSIM weight in the photometric error (0 = L1 only)",
     "disparity_smoothness": "edge-aware smoothness weight",
     "automask": "Monodepth2 auto-masking of static pixels",
@@ -55,6 +61,11 @@ _HELP = {
                               "random weights the identity wins most pixels and the automask "
                               "keeps the networks there (0 = automask from the first step)",
     "identity_noise": "std of the tie-breaking noise added to the identity errors",
+    "sampling": "where the photometric warps read: centers (at the projected pixel, "
+                "grid_sample with align_corners=True, as Monodepth2 on PyTorch 0.4.1 and "
+                "ManyDepth) | monodepth2_torch13 (Monodepth2's code on PyTorch >= 1.3: "
+                "x * W / (W - 1) - 0.5, likewise y; for loss-for-loss comparisons with such "
+                "runs; monodepth2, vdn, planes and the uncertainty baselines)",
     "batch_size": "global batch size (split over all devices and processes)",
     "learning_rate": "Adam learning rate",
     "num_epochs": "training epochs",
@@ -209,3 +220,102 @@ def quiet_library_logs(fl=FLAGS):
 
     if "verbosity" not in fl or not fl["verbosity"].present:
         logging.set_verbosity(logging.WARNING)
+
+
+# ------------------------------------------------------------------- grouped --help for bin/
+
+HELP_TOKENS = ("--help", "-help", "-h", "-?", "--helpshort", "-helpshort")
+HELPFULL_TOKENS = ("--helpfull", "-helpfull")
+
+
+def _wrap(text: str, indent: str, width: int = 100) -> str:
+    import textwrap
+
+    return textwrap.fill(" ".join(text.split()), width=width, initial_indent=indent,
+                         subsequent_indent=indent)
+
+
+def _describe_flag(name: str, fl) -> str:
+    """`  --name (default: ...)` and the wrapped help of one absl flag."""
+    flag = fl[name]
+    default = flag.default_as_str if flag.default_as_str not in (None, "") else "''"
+    kind = " (comma-separated list)" if isinstance(flag.value, list) else ""
+    return (f"  --{name} (default: {default}){kind}\n"
+            + _wrap(flag.help or "", "      "))
+
+
+def format_grouped_help(usage: str, groups, fl=FLAGS) -> str:
+    """The text of a grouped --help: `usage`, then each group's title and its flags.
+
+    groups: [(title, entries)], an entry being an absl flag name, or a (label, text) pair for
+    something that is not an absl flag (shown as given).
+    """
+    parts = [usage.strip(), ""]
+    for title, entries in groups:
+        parts.append(f"{title}:")
+        for entry in entries:
+            if isinstance(entry, str):
+                parts.append(_describe_flag(entry, fl))
+            else:
+                label, text = entry
+                parts.append(f"  {label}\n" + _wrap(text, "      "))
+        parts.append("")
+    parts.append("absl's own flags (--flagfile, --verbosity, ...): --helpfull")
+    return "\n".join(parts) + "\n"
+
+
+def own_flag_groups(fl=FLAGS):
+    """One group per module that defined flags, absl's modules left out: for a bin/ script
+    that defines its flags itself, its flags; titled by the defining module."""
+    groups = []
+    for module, module_flags in sorted(fl.flags_by_module_dict().items()):
+        if module.startswith("absl."):
+            continue
+        names = sorted({f.name for f in module_flags})
+        if names:   # a script's module is named by its path
+            title = os.path.basename(module) if module.endswith(".py") else module
+            groups.append((title, names))
+    return groups
+
+
+def parse_flags_one_line(argv, fl=FLAGS, prog: str = ""):
+    """absl's parse, but a bad flag gives one line (`prog: message`) and exit status 2."""
+    prog = prog or _prog(argv)
+    try:
+        return fl(argv)
+    except flags.Error as err:
+        print(f"{prog}: {err} (--help lists the flags)", file=sys.stderr)
+        sys.exit(2)
+
+
+def _prog(argv) -> str:
+    return os.path.basename(argv[0]) if argv else "jaxdepth"
+
+
+def grouped_help_parser(usage: str, groups=None, parse=None, fl=FLAGS):
+    """A `flags_parser` for `absl.app.run` that gives a bin/ script a grouped --help.
+
+    `--help` (-h, -?, --helpshort) prints `usage` and the script's own flags, grouped, with
+    their help text, to stdout and exits 0; `--helpfull` adds absl's flags (absl's full
+    listing) and exits 0. Any other command line is parsed by `parse(argv)` (default: absl's
+    parse, a bad flag giving one line and exit status 2).
+
+    groups: [(title, [flag name | (label, text)])] or a callable returning that (called at
+    --help time); default `own_flag_groups` (the flags of every non-absl module, by module).
+
+    Use in a bin/ script:  ``app.run(main, flags_parser=grouped_help_parser(__doc__))``.
+    """
+    def parser(argv):
+        args = list(argv[1:])
+        if "--" in args:
+            args = args[:args.index("--")]
+        if any(a in HELPFULL_TOKENS for a in args):
+            sys.stdout.write(usage.strip() + "\n\n" + fl.get_help() + "\n")
+            sys.exit(0)
+        if any(a in HELP_TOKENS for a in args):
+            chosen = groups() if callable(groups) else groups
+            sys.stdout.write(format_grouped_help(usage, chosen or own_flag_groups(fl), fl))
+            sys.exit(0)
+        return parse(argv) if parse else parse_flags_one_line(argv, fl)
+
+    return parser

@@ -1,8 +1,11 @@
-"""Depth for images on disk: colour-mapped disparity PNGs and metric-up-to-scale `.npy` depth."""
+"""Depth for images on disk: colour-mapped disparity PNGs and metric-up-to-scale `.npy` depth,
+plus the uncertainty of the methods that predict one (VDN: the depth variance and the
+posterior scale)."""
 from __future__ import annotations
 
+import collections
 import os
-from typing import List
+from typing import Callable, Dict, List, Optional, Sequence
 
 import cv2
 import numpy as np
@@ -12,51 +15,142 @@ from jaxdepth.training.evaluate import load_checkpoint
 from jaxdepth.training.logging import colormap
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp")
+# What `write_prediction` writes after an image's stem; a folder listing skips these, so a
+# second run over a folder holding the first run's outputs does not read them as images.
+OUTPUT_SUFFIXES = ("_disp.png", "_depth.npy", "_depth_var.npy", "_depth_var.png",
+                   "_scale.npy", "_uncertainty.npy", "_uncertainty.png")
 
 
-def list_images(path: str) -> List[str]:
+def is_output(name: str) -> bool:
+    """True for a file name that `write_prediction` produces (`OUTPUT_SUFFIXES`)."""
+    return name.lower().endswith(OUTPUT_SUFFIXES)
+
+
+def list_images(path: str, log: Optional[Callable[[str], None]] = None) -> List[str]:
+    """The image itself, or the images of a folder (not its subfolders), sorted, without the
+    files inference writes (`is_output`)."""
     if os.path.isfile(path):
         return [path]
     if not os.path.isdir(path):
         raise FileNotFoundError(f"{path}: no such image or folder")
-    files = sorted(os.path.join(path, f) for f in os.listdir(path)
-                   if f.lower().endswith(IMAGE_EXTS))
+    names = sorted(f for f in os.listdir(path) if f.lower().endswith(IMAGE_EXTS)
+                   and os.path.isfile(os.path.join(path, f)))
+    files = [os.path.join(path, f) for f in names if not is_output(f)]
+    if log and len(files) < len(names):
+        log(f"{path}: skipping {len(names) - len(files)} earlier outputs of bin/infer.py "
+            f"(*{', *'.join(s for s in OUTPUT_SUFFIXES if s.endswith('.png'))})")
     if not files:
         raise FileNotFoundError(f"{path}: no images ({', '.join(IMAGE_EXTS)})")
     return files
 
 
-def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = True) -> List[str]:
+def output_stems(paths: Sequence[str]) -> List[str]:
+    """One distinct output name per input: the file's stem ('a' for a.jpg), its extension
+    added where stems collide ('a_jpg', 'a_png'), then its folder's name, then a counter, so
+    no two inputs write the same files."""
+    def stem(p):
+        return os.path.splitext(os.path.basename(p))[0]
+
+    def with_ext(p):
+        return f"{stem(p)}_{os.path.splitext(p)[1].lstrip('.').lower()}"
+
+    def with_dir(p):
+        return f"{os.path.basename(os.path.dirname(os.path.abspath(p)))}_{with_ext(p)}"
+
+    out = [stem(p) for p in paths]
+    for rename in (with_ext, with_dir):
+        counts = collections.Counter(out)
+        out = [rename(p) if counts[s] > 1 else s for p, s in zip(paths, out)]
+    counts, seen = collections.Counter(out), collections.Counter()
+    final = []
+    for s in out:
+        seen[s] += 1
+        final.append(f"{s}_{seen[s]}" if counts[s] > 1 else s)
+    return final
+
+
+def check_inputs_and_outputs(paths: Sequence[str], stems: Sequence[str], output_dir: str):
+    """Refuses an output file that is also an input (it would be overwritten, then read)."""
+    inputs = {os.path.realpath(p) for p in paths}
+    for s in stems:
+        for suffix in OUTPUT_SUFFIXES:
+            target = os.path.realpath(os.path.join(output_dir, s + suffix))
+            if target in inputs:
+                raise ValueError(f"{target}: is an input and would be overwritten by an "
+                                 "output; give another --output_dir")
+
+
+def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = True,
+          log: Optional[Callable[[str], None]] = None) -> List[str]:
     """Predicts each image at the training resolution, resizes back to the image size and
     writes `<name>_disp.png` (magma colour map) and `<name>_depth.npy` (float32 metres up to
-    the model's scale). Returns the written paths. A multi-frame checkpoint (ManyDepth) reads
+    the model's scale), and for a method with uncertainty its maps (`write_prediction`), one
+    distinct <name> per input (`output_stems`). Says (through `log`, default tqdm.write)
+    once per input size what it resizes to. Returns the written paths. A multi-frame checkpoint (ManyDepth) reads
     `paths` as consecutive frames: each uses the one before it (`infer_sequence`)."""
     from tqdm.auto import tqdm
 
+    stems = output_stems(paths)
+    check_inputs_and_outputs(paths, stems, output_dir)
     cfg, method, variables = load_checkpoint(checkpoint)
     if getattr(method, "multiframe", False):
         from jaxdepth.training.multiframe_eval import infer_sequence
 
-        return infer_sequence(paths, method, variables, cfg, output_dir, progress=progress)
+        return infer_sequence(paths, method, variables, cfg, output_dir, progress=progress,
+                              stems=stems)
     os.makedirs(output_dir, exist_ok=True)
-    written = []
-    for path in tqdm(paths, disable=not progress, desc="infer", unit="img"):
+    written, sizes = [], set()
+    names = uncertainty_names(method.name)
+    for path, stem in tqdm(list(zip(paths, stems)), disable=not progress, desc="infer",
+                           unit="img"):
         rgb = io.read_rgb(path)
         h0, w0 = rgb.shape[:2]
+        if (h0, w0) != (cfg.data.height, cfg.data.width) and (h0, w0) not in sizes:
+            sizes.add((h0, w0))
+            (log or tqdm.write)(f"resizing {w0}x{h0} inputs to the network's "
+                                f"{cfg.data.width}x{cfg.data.height}; outputs are resized "
+                                f"back to {w0}x{h0}")
         x = cv2.resize(rgb, (cfg.data.width, cfg.data.height), interpolation=cv2.INTER_AREA)
-        disp = method.predict(variables, (x.astype(np.float32) / 255.0)[None])["disp"]
-        written += write_prediction(path, disp, (h0, w0), output_dir)
+        pred = method.predict(variables, (x.astype(np.float32) / 255.0)[None])
+        extras = {names[k]: pred[k] for k in names if k in pred}
+        written += write_prediction(path, pred["disp"], (h0, w0), output_dir, stem=stem,
+                                    extras=extras)
     return written
 
 
-def write_prediction(path: str, disp, size, output_dir: str) -> list:
-    """Writes <stem>_disp.png (colour-mapped) and <stem>_depth.npy for the image at `path`.
+def uncertainty_names(method_name: str) -> Dict[str, str]:
+    """Prediction key -> output name of the uncertainty maps a method's `predict` returns:
+    VDN's 'uncertainty' is the depth variance of its posterior and 'scale' the posterior's
+    scale (in scaled-disparity units); other methods' 'uncertainty' keeps its name."""
+    if method_name == "vdn":
+        return {"uncertainty": "depth_var", "scale": "scale"}
+    return {"uncertainty": "uncertainty"}
 
-    disp: (1, h, w, 1) scaled disparity at the network's size; size: (H, W) of the image,
-    to which it is resized bilinearly. Returns the two paths."""
-    disp = cv2.resize(disp[0, ..., 0], (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+
+def write_prediction(path: str, disp, size, output_dir: str, stem: Optional[str] = None,
+                     extras: Optional[Dict[str, np.ndarray]] = None) -> list:
+    """Writes <stem>_disp.png (colour-mapped) and <stem>_depth.npy for the image at `path`,
+    and per extras entry <stem>_<name>.npy; 'depth_var' / 'uncertainty' also as a
+    colour-mapped <stem>_<name>.png (viridis, 5th-95th percentile range) beside the disparity.
+
+    disp: (1, h, w, 1) scaled disparity at the network's size; extras: name -> (1, h, w, 1)
+    maps at the same size; size: (H, W) of the image, to which every map is resized
+    bilinearly. stem: the output name (default: the image's stem). Returns the paths."""
+    def to_image_size(m):
+        return cv2.resize(np.asarray(m, np.float32)[0, ..., 0], (size[1], size[0]),
+                          interpolation=cv2.INTER_LINEAR)
+
+    disp = to_image_size(disp)
     depth = (1.0 / np.maximum(disp, 1e-8)).astype(np.float32)
-    stem = os.path.join(output_dir, os.path.splitext(os.path.basename(path))[0])
+    stem = os.path.join(output_dir, stem or os.path.splitext(os.path.basename(path))[0])
     cv2.imwrite(stem + "_disp.png", colormap(disp)[..., ::-1])
     np.save(stem + "_depth.npy", depth)
-    return [stem + "_disp.png", stem + "_depth.npy"]
+    written = [stem + "_disp.png", stem + "_depth.npy"]
+    for name, m in (extras or {}).items():
+        m = to_image_size(m)
+        np.save(f"{stem}_{name}.npy", m)
+        written.append(f"{stem}_{name}.npy")
+        if name in ("depth_var", "uncertainty"):
+            cv2.imwrite(f"{stem}_{name}.png", colormap(m, name="viridis")[..., ::-1])
+            written.append(f"{stem}_{name}.png")
+    return written

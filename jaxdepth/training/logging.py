@@ -21,6 +21,40 @@ def colormap(x: np.ndarray, vmin=None, vmax=None, name: str = "magma") -> np.nda
     return (colormaps[name](t)[..., :3] * 255).astype(np.uint8)
 
 
+def run_header(cfg, *, split_path: str, samples: int, steps_per_epoch: int, total_steps: int,
+               start_step: int, devices: list, process_count: int,
+               phases: list[tuple[int, str]]) -> str:
+    """The block `train` prints before its first step: what it trains on, on what, how, and
+    that the first step waits for compilation. `devices`: the global jax devices;
+    `phases`: (first step, label) of each compiled train step."""
+    d, m, o = cfg.data, cfg.model, cfg.optim
+    per_proc = o.batch_size // max(process_count, 1)
+    kinds = sorted({dev.device_kind for dev in devices})
+    lines = [
+        f"jaxdepth train: --method={cfg.loss.method} (ResNet-{m.num_layers} depth, "
+        f"{d.height}x{d.width}, scales {','.join(map(str, m.scales))}, frames "
+        f"{','.join(map(str, d.frame_ids))}, depth {m.min_depth:g}..{m.max_depth:g} m)",
+        f"  data:    --dataset={d.dataset} {d.data_path}, split {split_path}: {samples} samples, "
+        f"{steps_per_epoch} steps per epoch at --batch_size={o.batch_size}"
+        + (f" ({per_proc} per process)" if process_count > 1 else ""),
+        f"  steps:   {start_step} -> {total_steps} (--num_epochs={o.num_epochs}"
+        + (f", --max_steps={o.max_steps}" if o.max_steps > 0 else "") + ")",
+        f"  devices: {len(devices)} x {'/'.join(kinds)}"
+        + ("" if kinds == [devices[0].platform] else f" ({devices[0].platform})")
+        + f", {process_count} process{'es' if process_count > 1 else ''}",
+    ]
+    if len(phases) > 1:
+        lines.append("  phases:  " + "; ".join(f"from step {first + 1}: {label}"
+                                                for first, label in phases)
+                     + " (each compiles its own train step)")
+    if process_count > 1 and cfg.run.val_every:
+        lines.append("  validation: off with several processes (--val_every is ignored, no best/ "
+                     "checkpoint); evaluate the checkpoints with bin/evaluate.py")
+    lines.append(f"  run_dir: {cfg.run.run_dir} (tensorboard: {cfg.run.run_dir}/tb)")
+    lines.append("compiling the train step: the first step waits for XLA (minutes on CPU) ...")
+    return "\n".join(lines)
+
+
 class RunLogger:
     """tensorboardX writer for one run (only process 0 writes)."""
 

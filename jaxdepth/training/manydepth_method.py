@@ -1,4 +1,4 @@
-"""``--method manydepth``: multi-frame depth with an adaptive cost volume (methods.md §6.5).
+"""``--method manydepth``: multi-frame depth with an adaptive cost volume (Watson et al., CVPR 2021).
 
 The network (`jaxdepth.models.manydepth_net.ManyDepthNet`) holds the single-frame teacher,
 the pose network and the multi-frame network; the objective is

@@ -104,7 +104,8 @@ class Method:
         sig = outputs.disps[0]
         _, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
         T = md2.POSE_SOURCES[cfg.model.pose_source](outputs, batch, cfg.data.frame_ids)
-        reproj = md2.reprojection_errors(batch.images, depth, batch.K, T, cfg.loss.ssim_alpha)
+        reproj = md2.reprojection_errors(batch.images, depth, batch.K, T, cfg.loss.ssim_alpha,
+                                         geometry.SAMPLING[cfg.loss.sampling])
         ident = md2.identity_errors(batch.images, cfg.loss.ssim_alpha)
         _, mask = photometric.min_reprojection(reproj, ident if cfg.loss.automask else None)
         return {"disparity": sig[..., 0], "automask": mask[..., 0]}

@@ -108,13 +108,14 @@ def _resize(rgb, width, height):
 
 
 def infer_sequence(paths: List[str], method, variables, cfg: Config, output_dir: str,
-                   intrinsics=None, progress: bool = True) -> List[str]:
+                   intrinsics=None, progress: bool = True, stems=None) -> List[str]:
     """Depth for consecutive frames (a video folder, or a (previous, target) pair): frame i
     uses frame i - 1 as its lookup; the first frame gets the single-frame teacher.
 
     intrinsics: normalised (fx, fy, cx, cy) as Monodepth2's KITTI K (the default), i.e.
     multiplied by the image width / height. Writes `<name>_disp.png` and `<name>_depth.npy`
-    per frame at its own size, as `infer.infer`. Returns the written paths.
+    per frame at its own size, as `infer.infer` (named by `stems`, one per path, when given).
+    Returns the written paths.
     """
     from tqdm.auto import tqdm
 
@@ -123,7 +124,7 @@ def infer_sequence(paths: List[str], method, variables, cfg: Config, output_dir:
     K = normalised_intrinsics(w, h, fx, fy, cx, cy).astype(np.float32)[None]
     os.makedirs(output_dir, exist_ok=True)
     written, prev = [], None
-    for path in tqdm(paths, disable=not progress, desc="infer", unit="frame"):
+    for i, path in enumerate(tqdm(paths, disable=not progress, desc="infer", unit="frame")):
         rgb = io.read_rgb(path)
         h0, w0 = rgb.shape[:2]
         x = _resize(rgb, w, h)
@@ -132,5 +133,6 @@ def infer_sequence(paths: List[str], method, variables, cfg: Config, output_dir:
         else:
             disp = method.predict_multi(variables, x, prev, K)["disp"]
         prev = x
-        written += write_prediction(path, disp, (h0, w0), output_dir)
+        written += write_prediction(path, disp, (h0, w0), output_dir,
+                                    stem=stems[i] if stems else None)
     return written

@@ -1,5 +1,5 @@
 """Uncertainty-aware 3D reconstruction of one ScanNet scene from a checkpoint (VDN §4.2,
-Eq. 11, Fig. 4; methods.md §3.6).
+Eq. 11, Fig. 4; the ScanNet protocol of VDN §4.1).
 
 Every `frame_stride`-th frame with a valid pose is predicted at the checkpoint's training
 resolution (colour resized with INTER_AREA, K scaled; the GT depth is moved onto that grid).
