@@ -1,4 +1,4 @@
-"""Evaluate a checkpoint with the Eigen protocol.
+r"""Evaluate a checkpoint with the Eigen protocol.
 
   python bin/evaluate.py --checkpoint runs/kitti_mono --data_path kitti_data --split eigen
   python bin/evaluate.py --checkpoint runs/synthetic --data_path data/synthetic_driving \
@@ -29,7 +29,8 @@ flags.DEFINE_string("checkpoint", None, "run directory or checkpoint folder, or 
                     "weights folder (encoder.pth, depth.pth, or their .npz conversion)")
 flags.DEFINE_string("data_path", None, "KITTI raw root (or synthetic data root); default, as "
                     "Monodepth2: kitti_data/ in the repository")
-flags.DEFINE_string("split", "", "a split shipped in splits/ (eigen, eigen_benchmark)")
+flags.DEFINE_string("split", "", "a split shipped in splits/ (eigen, eigen_benchmark, "
+                    "benchmark; same as Monodepth2's --eval_split)")
 flags.DEFINE_string("split_file", "", "a split file (overrides --split)")
 flags.DEFINE_enum("gt", "", ["", "velodyne", "improved"],
                   "ground truth: velodyne scans (Eigen) or improved / dense PNGs; default "

@@ -1,4 +1,4 @@
-"""Evaluate a checkpoint's pose network: ATE on 5-frame snippets (as Monodepth2's evaluate_pose.py), with the
+r"""Evaluate a checkpoint's pose network: ATE on 5-frame snippets (as Monodepth2's evaluate_pose.py), with the
 least-squares scale and without it (metric models trained with velocity / GPS).
 
   python bin/evaluate_pose.py --checkpoint runs/kitti_odom --data_path kitti_odom \

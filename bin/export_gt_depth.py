@@ -1,4 +1,4 @@
-"""Exports KITTI ground-truth depth for a split in Monodepth2's gt_depths.npz format.
+r"""Exports KITTI ground-truth depth for a split in Monodepth2's gt_depths.npz format.
 
   python bin/export_gt_depth.py --data_path kitti_data --split eigen --output gt_depths.npz
   python bin/export_gt_depth.py --data_path kitti_data --split eigen_benchmark --output gt.npz

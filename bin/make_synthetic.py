@@ -1,4 +1,4 @@
-"""Write a synthetic dataset: driving scenes in the KITTI raw layout (images, calibration,
+r"""Write a synthetic dataset: driving scenes in the KITTI raw layout (images, calibration,
 velodyne, oxts, exact depth, material ids, Monodepth2 split files), or indoor rooms in the
 ScanNet SensReader export layout (colour, depth in mm, poses, intrinsics, GT mesh, scene lists).
 

@@ -1,4 +1,4 @@
-"""Precompute the superpixels of a split's target frames into the cache beside the data.
+r"""Precompute the superpixels of a split's target frames into the cache beside the data.
 
   python bin/precompute_superpixels.py --data_path kitti_data --split eigen_zhou \
       --method felzenszwalb

@@ -1,4 +1,4 @@
-"""Reconstruct a ScanNet scene from a checkpoint, with and without uncertainty masking:
+r"""Reconstruct a ScanNet scene from a checkpoint, with and without uncertainty masking:
 
     python bin/reconstruct.py --checkpoint runs/synthetic_scannet_vdn \
         --scene data/synthetic_scannet/scene0004_00 [--output_dir DIR] \

@@ -581,3 +581,6 @@ def test_cli_train_resume_evaluate_multiframe_and_infer_a_pair(tmp_path):
                f"--output_dir={tmp_path / 'pred'}"])
     assert sorted(os.listdir(tmp_path / "pred")) == sorted(
         f"{f.stem}_{k}" for f in frames[:2] for k in ("depth.npy", "disp.png"))
+    h0, w0 = np.load(tmp_path / "pred" / f"{frames[0].stem}_depth.npy").shape[:2]
+    assert (h0, w0) != (HEIGHT, WIDTH)      # the frames are larger than the training size
+    assert out.count(f"resizing {w0}x{h0} inputs to the network's {WIDTH}x{HEIGHT}") == 1, out

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from jaxdepth.data import io
+from jaxdepth.training.config import Config
 from jaxdepth.training.evaluate import load_checkpoint
 from jaxdepth.training.logging import colormap
 
@@ -80,6 +81,16 @@ def check_inputs_and_outputs(paths: Sequence[str], stems: Sequence[str], output_
                                  "output; give another --output_dir")
 
 
+def say_resize(size, cfg: Config, said: set, log) -> None:
+    """Says once per input size (H, W) that it differs from the training size and what the
+    network and the outputs get instead; `said` collects the sizes already said."""
+    h0, w0 = size
+    if (h0, w0) != (cfg.data.height, cfg.data.width) and (h0, w0) not in said:
+        said.add((h0, w0))
+        log(f"resizing {w0}x{h0} inputs to the network's {cfg.data.width}x{cfg.data.height}; "
+            f"outputs are resized back to {w0}x{h0}")
+
+
 def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = True,
           log: Optional[Callable[[str], None]] = None) -> List[str]:
     """Predicts each image at the training resolution, resizes back to the image size and
@@ -105,11 +116,7 @@ def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = T
                            unit="img"):
         rgb = io.read_rgb(path)
         h0, w0 = rgb.shape[:2]
-        if (h0, w0) != (cfg.data.height, cfg.data.width) and (h0, w0) not in sizes:
-            sizes.add((h0, w0))
-            (log or tqdm.write)(f"resizing {w0}x{h0} inputs to the network's "
-                                f"{cfg.data.width}x{cfg.data.height}; outputs are resized "
-                                f"back to {w0}x{h0}")
+        say_resize((h0, w0), cfg, sizes, log or tqdm.write)
         x = cv2.resize(rgb, (cfg.data.width, cfg.data.height), interpolation=cv2.INTER_AREA)
         pred = method.predict(variables, (x.astype(np.float32) / 255.0)[None])
         extras = {names[k]: pred[k] for k in names if k in pred}

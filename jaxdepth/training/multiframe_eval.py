@@ -19,7 +19,7 @@ from jaxdepth.data.kitti import KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
 from jaxdepth.data.splits import read_split_file
 from jaxdepth.training.config import Config
-from jaxdepth.training.infer import write_prediction
+from jaxdepth.training.infer import say_resize, write_prediction
 
 
 def _has_previous(ds: KITTIRawDataset, line) -> bool:
@@ -123,10 +123,11 @@ def infer_sequence(paths: List[str], method, variables, cfg: Config, output_dir:
     fx, fy, cx, cy = intrinsics or (0.58, 1.92, 0.5, 0.5)
     K = normalised_intrinsics(w, h, fx, fy, cx, cy).astype(np.float32)[None]
     os.makedirs(output_dir, exist_ok=True)
-    written, prev = [], None
+    written, prev, sizes = [], None, set()
     for i, path in enumerate(tqdm(paths, disable=not progress, desc="infer", unit="frame")):
         rgb = io.read_rgb(path)
         h0, w0 = rgb.shape[:2]
+        say_resize((h0, w0), cfg, sizes, tqdm.write)
         x = _resize(rgb, w, h)
         if prev is None:
             disp = method.predict(variables, x)["disp"]
