@@ -91,6 +91,8 @@ class RunConfig:
     process_id: int = 0
     # after training: evaluate on the test split and print a table (synthetic demo)
     evaluate_after: bool = False
+    # persistent XLA compilation cache: auto (the user cache folder), a folder, or off
+    compilation_cache: str = "auto"
 
 
 @dataclass(frozen=True)

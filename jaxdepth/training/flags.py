@@ -88,6 +88,10 @@ _HELP = {
     "num_processes": "multi-host: number of processes",
     "process_id": "multi-host: index of this process",
     "evaluate_after": "evaluate on the test split after training and print a table",
+    "compilation_cache": "persistent XLA compilation cache, so a rerun of the same config "
+                         "skips the compiles: auto ($JAX_COMPILATION_CACHE_DIR, else "
+                         "$XDG_CACHE_HOME/jaxdepth/xla, else ~/.cache/jaxdepth/xla), a folder, "
+                         "or off (always off with several processes)",
     # metric scale (any method): velocity / GPS-to-scale terms on the pose translations
     "velocity_weight": "weight of PackNet's velocity term | ||t|| - |v| dt | (0 = off; 0.1 in "
                        "PackNet); needs oxts speed and timestamps",

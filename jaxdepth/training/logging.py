@@ -23,10 +23,11 @@ def colormap(x: np.ndarray, vmin=None, vmax=None, name: str = "magma") -> np.nda
 
 def run_header(cfg, *, split_path: str, samples: int, steps_per_epoch: int, total_steps: int,
                start_step: int, devices: list, process_count: int,
-               phases: list[tuple[int, str]]) -> str:
+               phases: list[tuple[int, str]], compile_cache: str = "") -> str:
     """The block `train` prints before its first step: what it trains on, on what, how, and
     that the first step waits for compilation. `devices`: the global jax devices;
-    `phases`: (first step, label) of each compiled train step."""
+    `phases`: (first step, label) of each compiled train step; `compile_cache`: the
+    persistent compilation cache folder ("" = none)."""
     d, m, o = cfg.data, cfg.model, cfg.optim
     per_proc = o.batch_size // max(process_count, 1)
     kinds = sorted({dev.device_kind for dev in devices})
@@ -51,7 +52,9 @@ def run_header(cfg, *, split_path: str, samples: int, steps_per_epoch: int, tota
         lines.append("  validation: off with several processes (--val_every is ignored, no best/ "
                      "checkpoint); evaluate the checkpoints with bin/evaluate.py")
     lines.append(f"  run_dir: {cfg.run.run_dir} (tensorboard: {cfg.run.run_dir}/tb)")
-    lines.append("compiling the train step: the first step waits for XLA (minutes on CPU) ...")
+    lines.append("compiling the train step: the first step waits for XLA (minutes on CPU"
+                 + (f"; seconds when {compile_cache} holds it from an earlier run"
+                    if compile_cache else "") + ") ...")
     return "\n".join(lines)
 
 

@@ -117,6 +117,45 @@ def maybe_init_distributed(run_cfg):
                                    shutdown_timeout_seconds=SHUTDOWN_TIMEOUT_S)
 
 
+def compilation_cache_dir(setting: str, current: str = "", environ=os.environ) -> str:
+    """The folder `--compilation_cache` names ("" = off): auto -> the folder jax already has
+    (`current`: $JAX_COMPILATION_CACHE_DIR or set by the caller), else
+    $XDG_CACHE_HOME/jaxdepth/xla, else ~/.cache/jaxdepth/xla."""
+    if setting in ("", "off", "false", "none"):
+        return ""
+    if setting != "auto":
+        return os.path.expanduser(setting)
+    if current:
+        return current
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxdepth", "xla")
+
+
+def use_compilation_cache(run_cfg) -> str:
+    """Turns jax's persistent compilation cache on in `compilation_cache_dir` (single-process
+    runs; `maybe_init_distributed` keeps it off with several) -> the folder, "" when off.
+
+    A cached executable is the program a fresh compile would give, so numbers do not change;
+    only compiles of at least a second are stored. A folder that cannot be created turns
+    the cache off with a warning rather than stopping the run."""
+    path = compilation_cache_dir(run_cfg.compilation_cache,
+                                 jax.config.jax_compilation_cache_dir or "")
+    if not path or jax.process_count() > 1:
+        jax.config.update("jax_enable_compilation_cache", False)
+        return ""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as e:
+        print(f"warning: --compilation_cache={path}: {e.strerror}; compiling without a "
+              "persistent cache", file=sys.stderr)
+        jax.config.update("jax_enable_compilation_cache", False)
+        return ""
+    jax.config.update("jax_enable_compilation_cache", True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
 def _progress(total, initial, enabled):
     from tqdm.auto import tqdm
 
@@ -286,6 +325,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
     """Trains `cfg.loss.method`; returns a summary dict (final step, last metrics, run_dir)."""
     cfg = check_files(validate(cfg))   # every file a flag names, before any work
     maybe_init_distributed(cfg.run)
+    compile_cache = use_compilation_cache(cfg.run)
     is_main = jax.process_index() == 0
     # Bad flag combinations fail here; the run_dir itself changes only in commit_run_dir, once
     # the data is built and the first step has compiled and run.
@@ -339,7 +379,8 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                          steps_per_epoch=steps_per_epoch,
                          total_steps=total_steps, start_step=start_step, devices=jax.devices(),
                          process_count=jax.process_count(),
-                         phases=list(zip(phase_starts, labels))), flush=True)
+                         phases=list(zip(phase_starts, labels)),
+                         compile_cache=compile_cache), flush=True)
 
     def meta(step, epoch, metrics=None):
         return {"step": int(step), "epoch": int(epoch), "config": json.loads(cfg.to_json()),
