@@ -17,10 +17,11 @@ from __future__ import annotations
 import os
 import pickle
 import sys
-import tempfile
 from typing import Callable, Sequence, Tuple, Type
 
 from absl import app, flags
+
+from jaxdepth.data.io import atomic_open
 
 EXIT_BAD_INPUT = 2
 
@@ -117,17 +118,5 @@ def check_writable(path: str, flag: str, is_dir: bool = False) -> None:
 def write_text_atomic(path: str, text: str) -> None:
     """Writes `path` through a temporary file in the same folder and a rename, so a reader
     (or a crash) never sees a half-written file."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)          # mkstemp's 0600 -> what open() would give
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_open(path) as fh:
+        fh.write(text)

@@ -164,16 +164,9 @@ def save_gt_depths(path, depths: Sequence[np.ndarray]) -> None:
     path = os.path.abspath(os.fspath(path))
     if not path.endswith(".npz"):
         path += ".npz"             # what np.savez_compressed(name) does
-    os.makedirs(os.path.dirname(path), exist_ok=True)
     # temp file + rename: an interrupted export never leaves a truncated .npz at `path`
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "wb") as fh:   # a file object: np.savez would append '.npz' to a name
-            np.savez_compressed(fh, data=data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    with io.atomic_open(path, "wb") as fh:   # a file object: np.savez would append '.npz' to a name
+        np.savez_compressed(fh, data=data)
 
 
 class _NumpyOnlyUnpickler(pickle.Unpickler):

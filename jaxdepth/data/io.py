@@ -5,7 +5,9 @@ rows, a warning on stderr); the end-of-image markers are therefore checked befor
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 import threading
 from typing import Dict, FrozenSet
 
@@ -111,3 +113,24 @@ class DirCache:
             with self._lock:
                 self._dirs[folder] = names
         return name in names
+
+
+@contextlib.contextmanager
+def atomic_open(path: str, mode: str = "w"):
+    """A file object for writing `path` through a temporary file beside it, renamed over `path`
+    when the block ends without error (removed otherwise): a reader, or a crash, never sees a
+    half-written file. The temporary is ``.<name>.<random>`` in the same folder."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)          # mkstemp's 0600 -> what open() would give
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise

@@ -17,7 +17,6 @@ import json
 import logging
 import os
 import shutil
-import tempfile
 from typing import Optional
 
 import jax
@@ -25,6 +24,7 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 from jaxdepth.data.errors import DataError
+from jaxdepth.data.io import atomic_open
 
 log = logging.getLogger(__name__)
 
@@ -71,15 +71,8 @@ def write_integrity_record(step_dir: str) -> None:
     for rel in _data_files(step_dir):
         path = os.path.join(step_dir, rel)
         files[rel] = {"bytes": os.path.getsize(path), "sha256": _sha256(path)}
-    fd, tmp = tempfile.mkstemp(dir=step_dir, prefix="." + RECORD + ".")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump({"format": 1, "files": files}, f, indent=1, sort_keys=True)
-        os.replace(tmp, os.path.join(step_dir, RECORD))
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_open(os.path.join(step_dir, RECORD)) as f:
+        json.dump({"format": 1, "files": files}, f, indent=1, sort_keys=True)
 
 
 def verify_integrity(step_dir: str) -> Optional[dict]:

@@ -302,8 +302,8 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
                          f"--uncertainty / --multiframe, nor for --method={cfg.loss.method}")
     gts = ground_truth(data_path, split_file, gt, gt_file)
     mf_info, disps = {}, None
-    if not checkpoint:
-        pass
+    if not checkpoint:                 # --ext_disp_to_eval alone: nothing to predict
+        disps = None
     elif multiframe:
         disps, mf_info = method.predict_split_multiframe(variables, cfg, data_path, split_file,
                                                          batch_size, img_ext, progress)
