@@ -27,7 +27,8 @@ def child(args):
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxdepth.training import config, methods
+    from jaxdepth import config
+    from jaxdepth import methods
 
     cfg = config.validate(config.replace(config.Config(), data=dict(height=args.height,
                                                                     width=args.width),

@@ -3,7 +3,7 @@
 
   .venv/bin/python benchmarks/bench_loader.py [--frames 40] [--batch 4] [--threads 1,2]
 
-Data: the synthetic driving generator (jaxdepth.data.synthetic) when it is available, else
+Data: the synthetic driving generator (jaxdepth.data.synthetic.driving) when it is available, else
 frames built from scikit-image photographs (textures shifted per frame), written as JPEG
 quality 92 in the KITTI raw layout. Prints a table and writes JSON to benchmarks/results/.
 """
@@ -48,7 +48,7 @@ def _texture_frames(root, n):
 def make_data(root, n, source):
     if source in ("auto", "synthetic"):
         try:
-            from jaxdepth.data import synthetic
+            from jaxdepth.data.synthetic import driving as synthetic
             synthetic.write_driving_dataset(root, num_sequences=1, frames_per_sequence=n,
                                             width=W0, height=H0, seed=0, jpg=True,
                                             val_sequences=0, test_sequences=0,

@@ -26,7 +26,7 @@ import common
 
 
 def make_config(method, batch, height, width, num_depth_bins):
-    from jaxdepth.training import config
+    from jaxdepth import config
 
     return config.validate(config.replace(
         config.Config(), data=dict(dataset="synthetic", height=height, width=width),
@@ -50,7 +50,8 @@ def child_train(args):
     import jax
 
     from bench_train_step import filled_state, synthetic_batch
-    from jaxdepth.training import methods, step
+    from jaxdepth.training import step
+    from jaxdepth import methods
 
     cfg = make_config(args.method, args.batch, args.height, args.width, args.num_depth_bins)
     method = methods.get(cfg)
@@ -88,7 +89,7 @@ def inference_calls(method_name, height, width, num_depth_bins):
     import numpy as np
 
     from bench_train_step import synthetic_batch
-    from jaxdepth.training import methods
+    from jaxdepth import methods
 
     cfg = make_config(method_name, 1, height, width, num_depth_bins)
     method = methods.get(cfg)

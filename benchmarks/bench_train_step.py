@@ -4,7 +4,7 @@
       [--configs monodepth2:1,monodepth2:4,vdn:1 ...] [--skip_batch12]
 
 Per configuration, in a fresh process (so peak RSS is that configuration's): the method from
-`jaxdepth.training.methods.get(cfg)` (ResNet-18 depth and pose nets, frames 0 / -1 / +1,
+`jaxdepth.methods.base.get(cfg)` (ResNet-18 depth and pose nets, frames 0 / -1 / +1,
 4 scales, Adam), its state from `step.init_state`, the step from `make_train_step` on the
 one-axis data mesh, AOT-compiled on a synthetic batch (random frames; the network and the
 loss cost the same whatever the pixels are). Reported: seconds per step (median, min, max
@@ -44,7 +44,7 @@ METHODS = {
 
 
 def make_config(label, batch, height, width):
-    from jaxdepth.training import config
+    from jaxdepth import config
 
     name, overrides = METHODS[label]
     cfg = config.replace(config.Config(), data=dict(dataset="synthetic", height=height,
@@ -104,7 +104,8 @@ def child(args):
     import jax
     import jax.numpy as jnp
 
-    from jaxdepth.training import methods, step
+    from jaxdepth.training import step
+    from jaxdepth import methods
 
     label, batch_size = args.config.split(":")
     row = {"config": args.config, "method": label, "batch": int(batch_size),

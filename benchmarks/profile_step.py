@@ -282,7 +282,8 @@ def child(args):
     common.setup_jax()
     import jax
 
-    from jaxdepth.training import methods, step
+    from jaxdepth.training import step
+    from jaxdepth import methods
 
     label, batch_size = args.config.split(":")
     cfg = bts.make_config(label, int(batch_size), args.height, args.width)

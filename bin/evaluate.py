@@ -90,7 +90,7 @@ flags.DEFINE_integer("num_workers", None, "Monodepth2: data-loading workers (jax
 flags.DEFINE_bool("png", False, "Monodepth2: the images are .png (same as --img_ext=.png)")
 FLAGS = flags.FLAGS
 
-from jaxdepth.training.monodepth2_flags import MONODEPTH2_PARTS  # noqa: E402
+from jaxdepth.config.monodepth2 import MONODEPTH2_PARTS  # noqa: E402
 
 
 def _repo_path(*parts) -> str:
@@ -99,7 +99,7 @@ def _repo_path(*parts) -> str:
 
 def _options() -> dict:
     """Monodepth2's flags folded into jaxdepth's, or a ConfigError naming the conflict."""
-    from jaxdepth.training.config import ConfigError
+    from jaxdepth.config import ConfigError
 
     def given(name):
         return FLAGS[name].present
@@ -180,14 +180,14 @@ def _options() -> dict:
 
 
 def main(argv):
-    from jaxdepth.training.flags import quiet_library_logs
+    from jaxdepth.config.flags import quiet_library_logs
 
     quiet_library_logs()
     del argv
     opt = _options()       # flag errors before the heavy imports
     from jaxdepth.data.gt_export import DEFAULT_GT
     from jaxdepth.data.splits import EIGEN_TO_BENCHMARK_IDS, shipped_split_file, splits_dir
-    from jaxdepth.training.evaluate import benchmark_predictions, evaluate_checkpoint
+    from jaxdepth.evaluation.depth import benchmark_predictions, evaluate_checkpoint
 
     stem = os.path.splitext(FLAGS.output)[0]
     plot_dir = os.path.dirname(os.path.abspath(FLAGS.output)) if FLAGS.output else opt["model"]

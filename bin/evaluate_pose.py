@@ -26,10 +26,10 @@ FLAGS = flags.FLAGS
 
 def main(argv):
     del argv
-    from jaxdepth.training.flags import quiet_library_logs
+    from jaxdepth.config.flags import quiet_library_logs
 
     quiet_library_logs()
-    from jaxdepth.training.evaluate_pose import evaluate_pose_checkpoint
+    from jaxdepth.evaluation.pose import evaluate_pose_checkpoint
 
     try:
         sequences = [int(s) for s in FLAGS.sequences]

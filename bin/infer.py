@@ -22,14 +22,14 @@ FLAGS = flags.FLAGS
 
 
 def main(argv):
-    from jaxdepth.training.flags import quiet_library_logs
+    from jaxdepth.config.flags import quiet_library_logs
 
     quiet_library_logs()
     if len(argv) not in (2, 3):
         raise app.UsageError("give one IMAGE_OR_FOLDER, or a PREVIOUS TARGET frame pair")
     import os
 
-    from jaxdepth.training.infer import infer, list_images
+    from jaxdepth.evaluation.infer import infer, list_images
 
     target = argv[-1]
     # bad input (ConfigError, DataError, OSError, ValueError): one line, exit 2, via cli.run

@@ -13,7 +13,7 @@ ScanNet SensReader export layout (colour, depth in mm, poses, intrinsics, GT mes
 from absl import flags
 
 from jaxdepth import cli
-from jaxdepth.data import synthetic
+from jaxdepth.data.synthetic import driving as synthetic
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("out", None, "Output directory (the KITTI raw / ScanNet root).",
@@ -39,7 +39,7 @@ INDOOR_DEFAULTS = {"num_sequences": 6, "frames": 120, "width": 384, "height": 25
 def main(argv):
     del argv
     if FLAGS.kind in ("indoor", "scannet"):
-        from jaxdepth.data import synthetic_scannet
+        from jaxdepth.data.synthetic import indoor as synthetic_scannet
 
         v = {k: FLAGS[k].value if FLAGS[k].present else d for k, d in INDOOR_DEFAULTS.items()}
         settings = dict(v, seed=FLAGS.seed)

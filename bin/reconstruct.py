@@ -6,7 +6,7 @@ r"""Reconstruct a ScanNet scene from a checkpoint, with and without uncertainty 
 
 Writes the meshes (PLY), a precision / recall / F-score table per threshold (printed, and
 as CSV / markdown / JSON) and the curves of VDN Fig. 4 (PNG) into --output_dir (default
-<run_dir>/reconstruction/<scene>). See jaxdepth.training.reconstruct.
+<run_dir>/reconstruction/<scene>). See jaxdepth.evaluation.reconstruct.
 """
 from absl import app, flags
 
@@ -33,8 +33,8 @@ flags.DEFINE_bool("progress", True, "Show progress bars.")
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
-    from jaxdepth.training.flags import quiet_library_logs
-    from jaxdepth.training.reconstruct import reconstruct_scene
+    from jaxdepth.config.flags import quiet_library_logs
+    from jaxdepth.evaluation.reconstruct import reconstruct_scene
 
     quiet_library_logs()
     try:

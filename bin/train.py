@@ -8,9 +8,9 @@ adds absl's. Monodepth2's training command lines work as well (`--log_dir ~/tmp 
 from absl import app
 
 from jaxdepth import cli
-from jaxdepth.training import flags as jd_flags
-from jaxdepth.training.config import check_files
-from jaxdepth.training.monodepth2_flags import train_flags_parser
+from jaxdepth.config import flags as jd_flags
+from jaxdepth.config import check_files
+from jaxdepth.config.monodepth2 import train_flags_parser
 
 jd_flags.define_train_flags()
 
@@ -27,7 +27,7 @@ def main(argv):
     summary = train(cfg, flags_text=jd_flags.effective_flags())
     print(f"finished at step {summary['step']}; run directory: {summary['run_dir']}")
     if cfg.run.evaluate_after:
-        from jaxdepth.training.evaluate import evaluate_after_training
+        from jaxdepth.evaluation.depth import evaluate_after_training
 
         evaluate_after_training(cfg)
 

@@ -33,7 +33,7 @@ if "verbose" not in flags.FLAGS:
 def user_errors(extra: Sequence[Type[BaseException]] = ()) -> Tuple[Type[BaseException], ...]:
     """The exception classes that mean bad input rather than a bug in jaxdepth."""
     from jaxdepth.data.errors import DataError
-    from jaxdepth.training.config import ConfigError
+    from jaxdepth.config import ConfigError
 
     out = [ConfigError, DataError, OSError, pickle.UnpicklingError, app.UsageError]
     loop = sys.modules.get("jaxdepth.training.loop")   # imported only by scripts that train
@@ -86,7 +86,7 @@ def run(main: Callable, extra_errors: Sequence[Type[BaseException]] = (),
     extra_errors: further exception classes this script reports as bad input (for example
     ValueError where the library it calls raises it for bad arguments).
     flags_parser: replaces the flag parsing (absl's `flags_parser`); by default
-    `jaxdepth.training.flags.grouped_help_parser` over the script's docstring: `--help` lists
+    `jaxdepth.config.flags.grouped_help_parser` over the script's docstring: `--help` lists
     the script's own flags with their help and exits 0, `--helpfull` adds absl's.
     """
     def wrapped(argv):
@@ -98,7 +98,7 @@ def run(main: Callable, extra_errors: Sequence[Type[BaseException]] = (),
             fail(one_line(err))
 
     if flags_parser is None:   # every script: --help lists its own flags, grouped
-        from jaxdepth.training.flags import grouped_help_parser
+        from jaxdepth.config.flags import grouped_help_parser
 
         flags_parser = grouped_help_parser(getattr(sys.modules["__main__"], "__doc__", "") or "",
                                            parse=_parse_flags)
@@ -110,7 +110,7 @@ def run(main: Callable, extra_errors: Sequence[Type[BaseException]] = (),
 def check_writable(path: str, flag: str, is_dir: bool = False) -> None:
     """Fails early, naming --flag, when `path` (a file, or with is_dir a folder) could not be
     written: checked before the long work, so none of it is lost to a read-only folder."""
-    from jaxdepth.training.config import require_writable
+    from jaxdepth.config import require_writable
 
     require_writable(flag, path, is_dir)
 

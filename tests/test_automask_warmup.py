@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from jaxdepth.data.batch import Batch
-from jaxdepth.training import methods
-from jaxdepth.training.config import Config, ConfigError, replace, validate
+from jaxdepth import methods
+from jaxdepth.config import Config, ConfigError, replace, validate
 
 from training_fixtures import make_dataset, tiny_config
 

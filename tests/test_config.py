@@ -11,9 +11,10 @@ import pytest
 from jaxdepth.models.convert import save_variables
 from jaxdepth.models.pretrained import apply_imagenet_weights
 from jaxdepth.models.resnet import ResnetEncoder
-from jaxdepth.training import config as C
-from jaxdepth.training import methods, step as S
-from jaxdepth.training.config import Config, ConfigError, replace
+from jaxdepth import config as C
+from jaxdepth.training import step as S
+from jaxdepth import methods
+from jaxdepth.config import Config, ConfigError, replace
 
 
 def test_flag_names_are_unique_across_sections():

@@ -10,8 +10,8 @@ from training_fixtures import REPO, subprocess_env
 
 CODE = """
 import json, sys
-from jaxdepth.training import flags as F
-from jaxdepth.training.config import validate
+from jaxdepth.config import flags as F
+from jaxdepth.config import validate
 F.define_train_flags()
 out = {}
 for p in sys.argv[1:]:

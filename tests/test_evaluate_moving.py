@@ -1,10 +1,10 @@
-"""Moving-object vs static-scene evaluation (jaxdepth.training.evaluate_moving) on
+"""Moving-object vs static-scene evaluation (jaxdepth.evaluation.moving) on
 hand-built cases whose errors are known in closed form."""
 import numpy as np
 import pytest
 
-from jaxdepth.data.synthetic import MATERIAL_IDS
-from jaxdepth.training import evaluate_moving as evm
+from jaxdepth.data.synthetic.driving import MATERIAL_IDS
+from jaxdepth.evaluation import moving as evm
 
 MOVING = MATERIAL_IDS["car_moving"]
 ROAD = MATERIAL_IDS["road"]

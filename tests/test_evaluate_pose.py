@@ -13,9 +13,9 @@ import pytest
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from jaxdepth.data import synthetic
+from jaxdepth.data.synthetic import driving as synthetic
 from jaxdepth.data.splits import SplitLine
-from jaxdepth.training import evaluate_pose as ep
+from jaxdepth.evaluation import pose as ep
 from jaxdepth.training import loop
 
 from training_fixtures import REPO, make_dataset, subprocess_env, tiny_config

@@ -188,7 +188,7 @@ def test_ground_truth_map_without_valid_pixel_names_file_and_line(drive, tmp_pat
     root, split = drive
     from jaxdepth.data import gt_export
     from jaxdepth.data.errors import DataError
-    from jaxdepth.training.evaluate import ground_truth
+    from jaxdepth.evaluation.depth import ground_truth
 
     maps = [np.full((H, W), 5.0, np.float32) for _ in range(3)]
     maps[1][:] = 0.0                                   # the map of split line 2: nothing valid

@@ -28,7 +28,8 @@ def vdn_run(tmp_path_factory):
     not depend on training, and no train step is compiled."""
     import jax
 
-    from jaxdepth.training import checkpoint as ckpt_lib, methods, step as step_lib
+    from jaxdepth.training import checkpoint as ckpt_lib, step as step_lib
+    from jaxdepth import methods
     from jaxdepth.training.datasets import build_loaders
 
     root = make_dataset(tmp_path_factory.mktemp("synthetic_vdn"))
@@ -78,7 +79,7 @@ def test_vdn_inference_writes_uncertainty_distinct_names_and_skips_own_outputs(v
         assert png.shape == shape + (3,) and png.reshape(-1, 3).std(0).max() > 0
 
     # at the network's size nothing is resized: the files hold the posterior's own maps
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     _, method, variables = load_checkpoint(str(run))
     x = cv2.imread(str(folder / "b.png"))[..., ::-1].astype(np.float32)[None] / 255.0

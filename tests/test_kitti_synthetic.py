@@ -12,7 +12,7 @@ from jaxdepth.data import gt_export, io
 from jaxdepth.data.kitti import KITTIRawDataset
 from jaxdepth.data.splits import read_split_file
 
-synthetic = pytest.importorskip("jaxdepth.data.synthetic")
+synthetic = pytest.importorskip("jaxdepth.data.synthetic.driving")
 
 W, H = 128, 64
 

@@ -396,7 +396,8 @@ def trained(tmp_path_factory):
     """Three compiled train steps on a tiny batch (the training tests' 64x96, batch-2
     shapes; one scale and 8 hypotheses keep the compile short), teacher and pose frozen from
     update 1 on (freeze_teacher_epoch=1 with one step per epoch)."""
-    from jaxdepth.training import methods, step as S
+    from jaxdepth.training import step as S
+    from jaxdepth import methods
 
     cfg = tiny_config(tmp_path_factory.mktemp("data"), tmp_path_factory.mktemp("run"),
                       loss=dict(method="manydepth"), model=dict(scales=(0,)),
@@ -504,14 +505,14 @@ def test_depth_range_restores_exactly_from_a_checkpoint(trained, tmp_path):
     (dict(multiframe=dict(freeze_teacher_epoch=-1)), "--freeze_teacher_epoch=-1"),
 ])
 def test_multiframe_settings_name_the_flag(changes, flag):
-    from jaxdepth.training.config import Config, ConfigError, replace, validate
+    from jaxdepth.config import Config, ConfigError, replace, validate
 
     with pytest.raises(ConfigError, match=flag):
         validate(replace(Config(), loss=dict(method="manydepth"), **changes))
 
 
 def test_freeze_after_zeroes_only_the_frozen_groups_from_the_given_update():
-    from jaxdepth.training.manydepth_method import freeze_after
+    from jaxdepth.methods.manydepth import freeze_after
 
     tx = freeze_after(2)
     grads = {"depth": {"w": jnp.ones(3)}, "pose": jnp.ones(2), "multi_decoder": jnp.ones(2)}
@@ -528,7 +529,7 @@ def test_cost_volume_rows_keep_only_fully_observed_pixels_of_two_frame_images():
     """A (2, 4) argmin / observed map on an (4, 8) ground truth: each 1/4-resolution pixel
     covers a 2 x 2 block; unobserved blocks lose their ground truth, fallback lines (None)
     are skipped, the argmin is repeated blockwise, the fraction is the observed share."""
-    from jaxdepth.training import multiframe_eval as mfe
+    from jaxdepth.evaluation import multiframe as mfe
 
     gt = np.arange(1.0, 33.0, dtype=np.float32).reshape(4, 8)
     argmin = np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]], np.float32)
@@ -566,7 +567,7 @@ def test_cli_train_resume_evaluate_multiframe_and_infer_a_pair(tmp_path):
 
     run(train + ["--max_steps=2"])
     assert "resumed from step 2" in run(train + ["--max_steps=3", "--resume"])
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     _, _, variables = load_checkpoint(str(run_dir))
     assert int(variables["batch_stats"]["num_updates"]) == 3

@@ -200,8 +200,8 @@ def test_init_depth_sets_the_disparity_heads_bias():
     disp_to_depth), so a fresh network predicts about that depth; the default keeps
     Monodepth2's initialisation (torch's uniform bias, depth near 2 min_depth)."""
     from jaxdepth import geometry
-    from jaxdepth.training import methods
-    from jaxdepth.training.config import Config, ConfigError, replace, validate
+    from jaxdepth import methods
+    from jaxdepth.config import Config, ConfigError, replace, validate
 
     logit = geometry.depth_to_logit(12.0, 0.1, 100.0)
     _, depth = geometry.disp_to_depth(jax.nn.sigmoid(jnp.float32(logit)), 0.1, 100.0)

@@ -16,8 +16,8 @@ import numpy as np
 from training_fixtures import BATCH, HEIGHT, REPO, WIDTH, make_dataset, subprocess_env
 
 from jaxdepth.data import splits as S
-from jaxdepth.training import monodepth2_flags as F
-from jaxdepth.training.config import METHODS, Config, DataConfig
+from jaxdepth.config import monodepth2 as F
+from jaxdepth.config import METHODS, Config, DataConfig
 
 TRAIN = str(REPO / "bin" / "train.py")
 SHARED_SPLITS = REPO.parent / "shared" / "data" / "monodepth2_splits"
@@ -235,7 +235,7 @@ def test_help_groups_jaxdepth_flags_by_section_and_exits_0():
 
 
 def test_method_choices_are_the_registered_methods():
-    from jaxdepth.training import methods
+    from jaxdepth import methods
 
     assert sorted(METHODS) == methods.available()
 

@@ -33,7 +33,7 @@ SCRIPT = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     from training_fixtures import tiny_config
     from jaxdepth.training import loop, step as step_lib
-    from jaxdepth.training.config import replace
+    from jaxdepth.config import replace
     pid, n, fault = int(sys.argv[1]), int(sys.argv[2]), sys.argv[4]
     cfg = tiny_config({root!r}, sys.argv[3], optim=dict(max_steps=3, batch_size=2))
     if n > 1:
@@ -151,7 +151,7 @@ def test_a_stalled_peer_times_out(tmp_path):
 
 
 def test_busy_coordinator_port_is_refused():
-    from jaxdepth.training.config import ConfigError
+    from jaxdepth.config import ConfigError
     from jaxdepth.training.loop import check_coordinator_port
 
     with socket.socket() as s:

@@ -21,7 +21,7 @@ from jaxdepth.data import superpixels as sp
 from jaxdepth.data.batch import Batch
 from jaxdepth.data.calib import normalised_intrinsics, scale_intrinsics
 from jaxdepth.objectives import planes as obj
-from jaxdepth.training.config import Config, ConfigError, PlanesConfig, replace, validate
+from jaxdepth.config import Config, ConfigError, PlanesConfig, replace, validate
 
 from training_fixtures import REPO, make_dataset, subprocess_env, tiny_config
 
@@ -363,7 +363,7 @@ def test_config_validation_names_the_flag():
                              (dict(superpixel_method="quick"), "--superpixel_method=quick")):
         with pytest.raises(ConfigError, match=flag):
             validate(replace(base, planes=planes_cfg))
-    from jaxdepth.training.flags import _HELP
+    from jaxdepth.config.flags import _HELP
 
     assert all(f.name in _HELP for f in dataclasses.fields(PlanesConfig))
 
@@ -450,7 +450,8 @@ def _random_variables(shapes, seed=0):
 def test_planes_method_trains_and_predicts_consistent_planes(tmp_path):
     """One compiled train step of --method planes (4ch + N2D + continuous + normal loss) on a
     batch from the real loaders, then prediction with the batch's K and superpixels."""
-    from jaxdepth.training import datasets, methods, step as step_lib
+    from jaxdepth.training import datasets, step as step_lib
+    from jaxdepth import methods
 
     root = make_dataset(tmp_path / "data")
     cfg = tiny_config(root, tmp_path / "run", loss=dict(method="planes"),
@@ -484,7 +485,7 @@ def test_planes_method_trains_and_predicts_consistent_planes(tmp_path):
     np.testing.assert_allclose(np.asarray(back), out["disp"], rtol=1e-5, atol=tol)
     # evaluation (predict_split) feeds the loader's K and superpixels too, never the
     # recompute-at-prediction-size fallback
-    from jaxdepth.training.evaluate import predict_split
+    from jaxdepth.evaluation.depth import predict_split
 
     seen, real = [], method.predict
 

@@ -7,7 +7,7 @@ import pytest
 
 from jaxdepth.models.monodepth2_net import Monodepth2Net
 from jaxdepth.models.pose_cnn import CHANNELS, KERNELS, PoseCNN
-from jaxdepth.training.config import Config, ConfigError, replace, validate
+from jaxdepth.config import Config, ConfigError, replace, validate
 
 
 def _reference(params, frames):

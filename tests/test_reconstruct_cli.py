@@ -11,13 +11,13 @@ import sys
 import numpy as np
 import pytest
 
-from jaxdepth.training.config import ConfigError, replace, validate
+from jaxdepth.config import ConfigError, replace, validate
 from training_fixtures import BATCH, HEIGHT, REPO, WIDTH, subprocess_env, tiny_config
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    from jaxdepth.data import synthetic_scannet
+    from jaxdepth.data.synthetic import indoor as synthetic_scannet
 
     root = str(tmp_path_factory.mktemp("indoor_recon"))
     synthetic_scannet.write_indoor_dataset(root, num_scenes=2, frames_per_scene=31,
@@ -42,7 +42,7 @@ def md2_run(root, tmp_path_factory):
 
 
 def test_gt_pose_training_has_no_pose_network_and_warps_with_the_gt_poses(md2_run):
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     run, summary = md2_run
     assert summary["step"] == 1 and np.isfinite(summary["metrics"]["loss"])
@@ -57,7 +57,8 @@ def vdn_checkpoint(root, run_dir):
     """A VDN (gt poses) checkpoint at initialisation: no train step to compile."""
     import jax
 
-    from jaxdepth.training import checkpoint as ckpt_lib, methods, step as step_lib
+    from jaxdepth.training import checkpoint as ckpt_lib, step as step_lib
+    from jaxdepth import methods
     from jaxdepth.training.datasets import build_loaders
     from jaxdepth.training.loop import write_run_files
 
@@ -106,7 +107,7 @@ def test_reconstruct_cli_sweeps_uncertainty_and_writes_everything(root, tmp_path
 
 
 def test_reconstruct_monocular_rows_without_uncertainty(root, md2_run, tmp_path):
-    from jaxdepth.training.reconstruct import reconstruct_scene
+    from jaxdepth.evaluation.reconstruct import reconstruct_scene
 
     run, _ = md2_run
     res = reconstruct_scene(str(run), os.path.join(root, "scene0001_00"), str(tmp_path),
@@ -116,7 +117,7 @@ def test_reconstruct_monocular_rows_without_uncertainty(root, md2_run, tmp_path)
 
 
 def test_reconstruct_errors_name_the_bad_input(root, md2_run, tmp_path):
-    from jaxdepth.training.reconstruct import reconstruct_scene
+    from jaxdepth.evaluation.reconstruct import reconstruct_scene
 
     run, _ = md2_run
     with pytest.raises(FileNotFoundError, match="--scene=.*no such scene folder"):
@@ -132,7 +133,7 @@ def test_reconstruct_errors_name_the_bad_input(root, md2_run, tmp_path):
 
 
 def test_keep_mask_keeps_the_least_uncertain_fraction():
-    from jaxdepth.training.reconstruct import keep_mask
+    from jaxdepth.evaluation.reconstruct import keep_mask
 
     rng = np.random.default_rng(0)
     unc = rng.random((3, 8, 10))

@@ -21,8 +21,8 @@ import pytest
 from jaxdepth import geometry
 from jaxdepth.data.batch import Batch
 from jaxdepth.objectives import monodepth2 as md2
-from jaxdepth.training import config as cfg_lib
-from jaxdepth.training.config import Config, ConfigError, replace
+from jaxdepth import config as cfg_lib
+from jaxdepth.config import Config, ConfigError, replace
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 TORCH_PY = pathlib.Path(os.environ.get("JAXDEPTH_TORCH_PYTHON",

@@ -18,8 +18,9 @@ from jaxdepth.data.batch import Batch
 from jaxdepth.data.kitti import KITTIRawDataset
 from jaxdepth.objectives import monodepth2 as md2
 from jaxdepth.objectives import scale
-from jaxdepth.training import config as cfg_lib
-from jaxdepth.training import datasets, methods
+from jaxdepth import config as cfg_lib
+from jaxdepth.training import datasets
+from jaxdepth import methods
 
 from training_fixtures import make_dataset, tiny_config
 

@@ -15,7 +15,9 @@ import cv2
 import numpy as np
 import pytest
 
-from jaxdepth.data import synthetic, synthetic_render as sr, synthetic_textures as tx
+from jaxdepth.data.synthetic import driving as synthetic
+from jaxdepth.data.synthetic import render as sr
+from jaxdepth.data.synthetic import textures as tx
 
 W, H = 128, 64
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

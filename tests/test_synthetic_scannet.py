@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxdepth.data import scannet, synthetic_scannet
+from jaxdepth.data import scannet
+from jaxdepth.data.synthetic import indoor as synthetic_scannet
 from jaxdepth.recon import metrics, tsdf
 from training_fixtures import REPO, subprocess_env
 

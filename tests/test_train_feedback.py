@@ -162,7 +162,7 @@ def test_cli_reports_data_devices_compiles_and_one_collapse_warning(tmp_path):
 
 
 def test_phase_labels_name_the_switch():
-    from jaxdepth.training.config import Config, replace
+    from jaxdepth.config import Config, replace
     from jaxdepth.training.loop import phase_labels
 
     cfg = replace(Config(), loss=dict(method="manydepth", automask_warmup_epochs=1),

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from jaxdepth.training import checkpoint as ckpt_lib, datasets, loop
-from jaxdepth.training.config import ConfigError, replace
+from jaxdepth.config import ConfigError, replace
 
 from training_fixtures import REPO, make_dataset, subprocess_env, tiny_config
 
@@ -123,7 +123,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data_root, tmp_path, 
     steps = sorted(int(d) for d in os.listdir(tmp_path / "nan" / "checkpoints") if d.isdigit())
     assert steps == [2]
     # the kept checkpoint is finite and resumable
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     _, _, variables = load_checkpoint(str(tmp_path / "nan"))
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(variables))
@@ -141,7 +141,8 @@ SHARDED = textwrap.dedent("""
     import optax
     sys.path.insert(0, {tests!r})
     from training_fixtures import tiny_config
-    from jaxdepth.training import datasets, methods, step as S
+    from jaxdepth.training import datasets, step as S
+    from jaxdepth import methods
     assert jax.device_count() == 4, jax.devices()
     cfg = tiny_config({root!r}, "/tmp/unused", optim=dict(batch_size=4))
     ld = datasets.build_loaders(cfg)

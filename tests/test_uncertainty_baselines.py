@@ -16,8 +16,9 @@ from jaxdepth.models.vdn_net import flat_colour_init
 from jaxdepth.objectives import discrete, monodepth2 as md2
 from jaxdepth.objectives import photometric_uncertainty as pu, self_teaching as st
 from jaxdepth.objectives.vdn import VDNOutputs
-from jaxdepth.training import config as cfg_lib, methods
-from jaxdepth.training.config import Config, ConfigError, replace
+from jaxdepth import config as cfg_lib
+from jaxdepth import methods
+from jaxdepth.config import Config, ConfigError, replace
 
 B, F, H, W = 1, 3, 16, 32
 FRAMES = (0, -1, 1)
@@ -226,7 +227,7 @@ def test_config_errors_name_the_flag(changes, flag):
 # ------------------------------------------------------------------ material statistics
 
 def test_uncertainty_by_material_normalises_per_image_and_pools():
-    from jaxdepth.training.evaluate_uncertainty import uncertainty_by_material
+    from jaxdepth.evaluation.uncertainty import uncertainty_by_material
 
     mat = np.array([[5, 5, 6, 7], [0, 5, 6, 7]])
     gt = np.array([[4.0, 4.0, 5.0, 6.0], [0.0, 4.0, 5.0, 6.0]])
@@ -245,7 +246,7 @@ def test_uncertainty_by_material_at_matched_depth_removes_the_depth_confound():
     """A depth variance that only grows with depth (u = depth^4, no texture effect) makes far
     textured pixels look more uncertain when pooled, but equal within each depth bin; a real
     texture effect (x3 on textureless) shows in every bin."""
-    from jaxdepth.training.evaluate_uncertainty import (format_material_table,
+    from jaxdepth.evaluation.uncertainty import (format_material_table,
                                                           uncertainty_by_material)
 
     rng = np.random.default_rng(0)

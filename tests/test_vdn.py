@@ -183,7 +183,7 @@ def test_scale_head_clip():
     raw = jnp.asarray([-10.0, -0.5, 0.0, 1.0, 10.0, 100.0])
     np.testing.assert_allclose(np.asarray(vdn.clip_scale(raw)),
                                np.clip(np.asarray(raw) + vdn.SCALE_OFFSET, 1e-6, 3.0))
-    from jaxdepth.training.config import Config, replace
+    from jaxdepth.config import Config, replace
 
     cfg = replace(Config(), vdn=dict(scale_init=0.02, scale_gain=0.05))
     got = np.asarray(vdn.scale_head(cfg)(raw))
@@ -206,7 +206,7 @@ def vdn_run(tmp_path_factory):
 
 
 def test_vdn_trains_with_finite_loss_and_learns_the_pseudo_inputs(vdn_run):
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     _, run, summary = vdn_run
     losses = [loss for _, loss in summary["history"]]
@@ -223,7 +223,7 @@ def test_vdn_trains_with_finite_loss_and_learns_the_pseudo_inputs(vdn_run):
 def test_predicted_depth_is_the_mode_and_uncertainty_the_depth_variance(vdn_run):
     """Against scipy: the argmax of the density of D = 1 / X on a fine grid, and
     Var[1 / X] by numerical integration (the prediction uses 2000 samples)."""
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     root, run, _ = vdn_run
     cfg, method, variables = load_checkpoint(str(run))

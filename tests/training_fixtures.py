@@ -9,14 +9,14 @@ from __future__ import annotations
 import os
 import pathlib
 
-from jaxdepth.training.config import Config, replace
+from jaxdepth.config import Config, replace
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 HEIGHT, WIDTH, BATCH = 64, 96, 2
 
 
 def make_dataset(root: pathlib.Path) -> pathlib.Path:
-    from jaxdepth.data import synthetic
+    from jaxdepth.data.synthetic import driving as synthetic
 
     if not (root / "splits" / "train_files.txt").is_file():
         synthetic.write_driving_dataset(str(root), num_sequences=3, frames_per_sequence=8,

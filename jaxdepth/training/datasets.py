@@ -9,7 +9,7 @@ import jax
 from jaxdepth.data.augment import AugmentSettings
 from jaxdepth.data.kitti import KITTIOdometryDataset, KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
-from jaxdepth.training.config import SCANNET_DATASETS, Config, ConfigError
+from jaxdepth.config import SCANNET_DATASETS, Config, ConfigError
 
 
 class Loaders(NamedTuple):
@@ -32,7 +32,7 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
     if cfg.data.dataset == "synthetic_scannet":
         if os.path.isfile(scannet_scene_lists(root, "train")[0]):
             return root
-        from jaxdepth.data import synthetic_scannet
+        from jaxdepth.data.synthetic import indoor as synthetic_scannet
 
         n = cfg.data.synthetic_sequences
         print(f"--data_path={root} does not hold the synthetic indoor scenes: generating "
@@ -45,7 +45,7 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
         return root
     if os.path.isfile(os.path.join(root, "splits", "train_files.txt")):
         return root
-    from jaxdepth.data import synthetic
+    from jaxdepth.data.synthetic import driving as synthetic
 
     print(f"--data_path={root} does not hold the synthetic driving data: generating "
           + synthetic.describe_driving_dataset(
@@ -121,7 +121,7 @@ def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, *
         common["augment"] = AugmentSettings(color_jitter=d.color_jitter, flip=d.flip,
                                             zoom_prob=d.zoom_prob)
     if cfg.loss.method == "planes":  # the target frame's superpixels, when the variant uses them
-        from jaxdepth.training.planes_method import superpixel_settings
+        from jaxdepth.methods.planes import superpixel_settings
 
         common["superpixels"] = superpixel_settings(cfg)
     common.update(kwargs)

@@ -17,8 +17,9 @@ import jax
 import numpy as np
 
 from jaxdepth.training import checkpoint as ckpt_lib
-from jaxdepth.training import collapse, methods, step as step_lib
-from jaxdepth.training.config import Config, ConfigError, check_files, validate
+from jaxdepth.training import collapse, step as step_lib
+from jaxdepth import methods
+from jaxdepth.config import Config, ConfigError, check_files, validate
 from jaxdepth.training.datasets import build_loaders, split_file
 from jaxdepth.training.logging import RunLogger, run_header
 
@@ -184,7 +185,7 @@ def phase_labels(cfg: Config, starts: list[int], steps_per_epoch: int) -> list[s
             if cfg.loss.automask and cfg.loss.automask_warmup_epochs > 0 else None)
     freeze = None
     if cfg.loss.method == "manydepth":
-        from jaxdepth.training.manydepth_method import freeze_step
+        from jaxdepth.methods.manydepth import freeze_step
 
         freeze = freeze_step(cfg, steps_per_epoch)
     labels = []

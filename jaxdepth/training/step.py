@@ -15,7 +15,7 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from jaxdepth.training.config import Config, lr_boundaries
+from jaxdepth.config import Config, lr_boundaries
 
 
 def make_mesh(devices=None):

@@ -20,8 +20,8 @@ import numpy as np
 from jaxdepth import metrics
 from jaxdepth.data.kitti import KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
-from jaxdepth.data.synthetic import MATERIAL_IDS
-from jaxdepth.training.evaluate import resize_disparity_to_depth
+from jaxdepth.data.synthetic.driving import MATERIAL_IDS
+from jaxdepth.evaluation.depth import resize_disparity_to_depth
 
 MOVING_MATERIALS = ("car_moving",)
 

@@ -15,8 +15,8 @@ from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 from absl import flags
 
-from jaxdepth.training import config as cfg_lib
-from jaxdepth.training.flags import (FLAGS, _SECTIONS, _prog, config_from_flags,
+from jaxdepth import config as cfg_lib
+from jaxdepth.config.flags import (FLAGS, _SECTIONS, _prog, config_from_flags,
                                      effective_flags, grouped_help_parser, own_flag_groups,
                                      parse_flags_one_line)
 

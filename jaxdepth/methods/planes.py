@@ -20,8 +20,8 @@ from jaxdepth.data.calib import normalised_intrinsics
 from jaxdepth.data.superpixels import SuperpixelSettings, compute_superpixels
 from jaxdepth.models import planes_net
 from jaxdepth.objectives import planes as planes_obj
-from jaxdepth.training.config import Config
-from jaxdepth.training.methods import Method, register
+from jaxdepth.config import Config
+from jaxdepth.methods.base import Method, register
 
 log = logging.getLogger(__name__)
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxdepth.data import synthetic_render as sr
-from jaxdepth.data import synthetic_textures as tx
+from jaxdepth.data.synthetic import render as sr
+from jaxdepth.data.synthetic import textures as tx
 
 LANE_EDGE = 3.2                 # solid line between the driving lanes and the parking strips
 SEGMENT = 20.0                  # kerbs and sidewalks are cut into pieces this long (culling)

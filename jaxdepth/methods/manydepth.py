@@ -25,8 +25,8 @@ from jaxdepth import geometry
 from jaxdepth.models.manydepth_net import NEVER, ManyDepthNet
 from jaxdepth.objectives import manydepth as md_obj
 from jaxdepth.training import step as step_lib
-from jaxdepth.training.config import Config
-from jaxdepth.training.methods import Method, register
+from jaxdepth.config import Config
+from jaxdepth.methods.base import Method, register
 
 # Top-level parameter groups frozen with the teacher.
 FROZEN_GROUPS = ("depth", "pose")
@@ -168,7 +168,7 @@ class ManyDepthMethod(Method):
     def predict_split_multiframe(self, variables, cfg: Config, data_path, split_file,
                                  batch_size=4, img_ext="", progress=True):
         """Multi-frame disparities of a split (`multiframe_eval.predict_split_multiframe`)."""
-        from jaxdepth.training.multiframe_eval import predict_split_multiframe
+        from jaxdepth.evaluation.multiframe import predict_split_multiframe
 
         return predict_split_multiframe(self, variables, cfg, data_path, split_file,
                                         batch_size, img_ext, progress)

@@ -18,8 +18,8 @@ from jaxdepth.data.calib import normalised_intrinsics
 from jaxdepth.data.kitti import KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
 from jaxdepth.data.splits import read_split_file
-from jaxdepth.training.config import Config
-from jaxdepth.training.infer import say_resize, write_prediction
+from jaxdepth.config import Config
+from jaxdepth.evaluation.infer import say_resize, write_prediction
 
 
 def _has_previous(ds: KITTIRawDataset, line) -> bool:

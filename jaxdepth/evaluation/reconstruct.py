@@ -49,7 +49,7 @@ def _run_dir(path: str) -> Optional[str]:
 
 def load_model(checkpoint: str):
     """(config, method, variables); FileNotFoundError naming --checkpoint otherwise."""
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     if not os.path.exists(checkpoint):
         raise FileNotFoundError(f"--checkpoint={checkpoint}: no such run directory or "
@@ -223,7 +223,7 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
 
 
 def _summarise(cfg, scene, pred, rows, unc, scaling, eps, voxel, trunc, stride, limit):
-    from jaxdepth.training import evaluate_uncertainty as evu
+    from jaxdepth.evaluation import uncertainty as evu
 
     gts = list(pred["gt"])
     preds = list(pred["depth"])

@@ -36,11 +36,11 @@ import numpy as np
 import tqdm
 import trimesh
 
-from jaxdepth.data import synthetic_kitti as kf
-from jaxdepth.data import synthetic_render as sr
-from jaxdepth.data import synthetic_textures as tx
+from jaxdepth.data.synthetic import kitti_files as kf
+from jaxdepth.data.synthetic import render as sr
+from jaxdepth.data.synthetic import textures as tx
 from jaxdepth.data.scannet import select_sources
-from jaxdepth.data.synthetic_street import _Looks
+from jaxdepth.data.synthetic.street import _Looks
 
 FOCAL = 0.9                    # fx = fy = FOCAL * width (ScanNet's colour camera: ~58 deg hfov)
 SLAB = 0.1                     # thickness of the floor / wall / ceiling slabs (m)

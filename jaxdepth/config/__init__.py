@@ -1,6 +1,6 @@
 """Frozen configuration dataclasses: the only form in which the library sees settings.
 
-`jaxdepth.training.flags` turns absl flags into a `Config`; tests and research code build one
+`jaxdepth.config.flags` turns absl flags into a `Config`; tests and research code build one
 directly. Nothing below reads global state.
 """
 from __future__ import annotations
@@ -236,7 +236,7 @@ def validate(cfg: Config) -> Config:
 
 DATASETS = ("kitti", "kitti_odom", "synthetic", "scannet", "synthetic_scannet")
 SCANNET_DATASETS = ("scannet", "synthetic_scannet")
-# --method values: the methods `jaxdepth.training.methods` registers (kept jax-free here).
+# --method values: the methods `jaxdepth.methods.base` registers (kept jax-free here).
 METHODS = ("monodepth2", "vdn", "photometric_uncertainty", "discrete", "self_teaching", "planes",
            "manydepth")
 # Methods whose objective takes the source poses from `objectives.monodepth2.POSE_SOURCES`.

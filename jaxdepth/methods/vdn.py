@@ -25,8 +25,8 @@ import numpy as np
 from jaxdepth import geometry, truncnorm
 from jaxdepth.models.vdn_net import DiscreteDispNet, SelfTeachingNet, VDNNet
 from jaxdepth.objectives import discrete, photometric_uncertainty as pu, self_teaching, vdn
-from jaxdepth.training.config import Config, ConfigError
-from jaxdepth.training.methods import Method, init_depth_bias, register
+from jaxdepth.config import Config, ConfigError
+from jaxdepth.methods.base import Method, init_depth_bias, register
 
 # Key of the test-time posterior samples: fixed, so that evaluation is reproducible.
 TEST_SAMPLE_SEED = 0
@@ -142,7 +142,7 @@ class SelfTeachingMethod(Method):
     """Student regressing a trained Monodepth2 teacher with a Laplacian likelihood."""
 
     def _teacher_variables(self, path):
-        from jaxdepth.training.evaluate import load_checkpoint
+        from jaxdepth.evaluation.depth import load_checkpoint
 
         if not path or not os.path.exists(path):
             raise ConfigError(f"--teacher_checkpoint={path}: --method=self_teaching needs a "

@@ -21,7 +21,7 @@ from jaxdepth.data.loader import BatchLoader
 from jaxdepth.sparsification import (METRICS, plot_sparsification, sparsification,
                                      sparsification_average)
 
-# Material ids of the synthetic generator (jaxdepth.data.synthetic.MATERIALS): the
+# Material ids of the synthetic generator (jaxdepth.data.synthetic.driving.MATERIALS): the
 # deliberately textureless surfaces and a textured surface at similar distances.
 TEXTURELESS = {"facade_blank": 6, "wall_blank": 7}
 TEXTURED = {"facade_textured": 5}

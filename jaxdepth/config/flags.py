@@ -13,7 +13,7 @@ import sys
 from absl import flags
 
 from jaxdepth.data.splits import TRAIN_SPLITS
-from jaxdepth.training import config as cfg_lib
+from jaxdepth import config as cfg_lib
 
 FLAGS = flags.FLAGS
 

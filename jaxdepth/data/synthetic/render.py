@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from jaxdepth.data import synthetic_textures as tx
+from jaxdepth.data.synthetic import textures as tx
 
 BOX, CYLINDER = 0, 1
 _EPS = 1e-6        # minimum ray parameter: a hit at the ray origin is no hit

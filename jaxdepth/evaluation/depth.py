@@ -22,8 +22,8 @@ from jaxdepth.data.kitti import KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
 from jaxdepth.data.splits import read_split_file
 from jaxdepth.training import checkpoint as ckpt_lib
-from jaxdepth.training import methods
-from jaxdepth.training.config import Config, replace
+from jaxdepth import methods
+from jaxdepth.config import Config, replace
 
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 # Monodepth2's stereo models: training baseline 0.1 vs KITTI's 0.54 m (evaluate_depth.py).
@@ -308,7 +308,7 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
         disps, mf_info = method.predict_split_multiframe(variables, cfg, data_path, split_file,
                                                          batch_size, img_ext, progress)
     elif uncertainty:
-        from jaxdepth.training import evaluate_uncertainty as evu
+        from jaxdepth.evaluation import uncertainty as evu
 
         maps = evu.predict_maps(method, variables, cfg, data_path, split_file,
                                 ("disp", "uncertainty"), batch_size, img_ext, progress,
@@ -370,7 +370,7 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
               f"{', Garg crop' if crop else ''}, depth cap 80 m"
               f"{''.join(', ' + p for p in protocol)}")
     if mf_info:
-        from jaxdepth.training import multiframe_eval as mfe
+        from jaxdepth.evaluation import multiframe as mfe
 
         idx, masked, argmins, frac = mfe.cost_volume_ground_truth(gts, mf_info.pop("cost_volume"))
         if idx:
@@ -390,7 +390,7 @@ def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt=
             plots = evu.write_sparsification_plots(spars, plot_dir, plot_prefix)
     moving = {}
     if moving_objects:
-        from jaxdepth.training import evaluate_moving as evm
+        from jaxdepth.evaluation import moving as evm
 
         mats, dense = evm.load_materials(data_path, split_file, cfg.data.height,
                                          cfg.data.width, img_ext)

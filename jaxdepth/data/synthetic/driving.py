@@ -65,11 +65,11 @@ import time as _time
 import numpy as np
 import tqdm
 
-from jaxdepth.data import synthetic_kitti as kf
+from jaxdepth.data.synthetic import kitti_files as kf
 from jaxdepth.data.errors import DataError
-from jaxdepth.data import synthetic_render as sr
-from jaxdepth.data import synthetic_textures as tx
-from jaxdepth.data.synthetic_street import build_street
+from jaxdepth.data.synthetic import render as sr
+from jaxdepth.data.synthetic import textures as tx
+from jaxdepth.data.synthetic.street import build_street
 
 MATERIALS = (("sky", 0.0), ("road", 0.25), ("lane_marking", 0.8), ("kerb", 0.35),
              ("sidewalk", 0.3), ("facade_textured", 0.3), ("facade_blank", 0.4),

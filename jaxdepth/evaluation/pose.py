@@ -204,7 +204,7 @@ def evaluate_pose_checkpoint(checkpoint: str, data_path: str, *,
     Returns {'rows': {sequence: summary}, 'table': str}; rows gain 'all' (pooled snippets)
     when there are several sequences.
     """
-    from jaxdepth.training.evaluate import load_checkpoint
+    from jaxdepth.evaluation.depth import load_checkpoint
 
     cfg, method, variables = load_checkpoint(checkpoint)
     jobs = ([(split_file, False)] if split_file

@@ -18,18 +18,18 @@ from jaxdepth import geometry, metrics, photometric
 from jaxdepth.models.monodepth2_net import Monodepth2Net
 from jaxdepth.objectives import monodepth2 as md2
 from jaxdepth.objectives import scale as scale_terms
-from jaxdepth.training.config import Config, ConfigError, replace
+from jaxdepth.config import Config, ConfigError, replace
 from jaxdepth.training.logging import colormap
 
 _REGISTRY: Dict[str, type] = {}
 # modules that register further methods (imported on demand by `get`)
 _MODULES: Dict[str, str] = {
-    "vdn": "jaxdepth.training.vdn_method",
-    "photometric_uncertainty": "jaxdepth.training.vdn_method",
-    "discrete": "jaxdepth.training.vdn_method",
-    "self_teaching": "jaxdepth.training.vdn_method",
-    "planes": "jaxdepth.training.planes_method",
-    "manydepth": "jaxdepth.training.manydepth_method",
+    "vdn": "jaxdepth.methods.vdn",
+    "photometric_uncertainty": "jaxdepth.methods.vdn",
+    "discrete": "jaxdepth.methods.vdn",
+    "self_teaching": "jaxdepth.methods.vdn",
+    "planes": "jaxdepth.methods.planes",
+    "manydepth": "jaxdepth.methods.manydepth",
 }
 
 

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 
 from jaxdepth.data import io
-from jaxdepth.training.config import Config
-from jaxdepth.training.evaluate import load_checkpoint
+from jaxdepth.config import Config
+from jaxdepth.evaluation.depth import load_checkpoint
 from jaxdepth.training.logging import colormap
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp")
@@ -105,7 +105,7 @@ def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = T
     check_inputs_and_outputs(paths, stems, output_dir)
     cfg, method, variables = load_checkpoint(checkpoint)
     if getattr(method, "multiframe", False):
-        from jaxdepth.training.multiframe_eval import infer_sequence
+        from jaxdepth.evaluation.multiframe import infer_sequence
 
         return infer_sequence(paths, method, variables, cfg, output_dir, progress=progress,
                               stems=stems)
