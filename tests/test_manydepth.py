@@ -14,6 +14,7 @@ from scipy import ndimage
 
 from jaxdepth import cost_volume as cv
 from jaxdepth.models import manydepth_net as mdn
+from jaxdepth.models.outputs import ManyDepthOutputs
 from jaxdepth.objectives import manydepth as md_obj
 from jaxdepth.objectives import monodepth2 as md2_obj
 
@@ -264,7 +265,7 @@ def _fake_outputs_and_batch(modes, seed=0):
 
     # teacher depth in [0.83, 1.0] m, argmin depth 0.9 m and fully observed: only the
     # augmentation marks pixels as untrusted
-    out = mdn.ManyDepthOutputs(
+    out = ManyDepthOutputs(
         disps=tuple(sig(s) for s in scales),
         teacher_disps=tuple(sig(s, 0.1, 0.12) for s in scales),
         axisangle=jnp.asarray(rng.normal(0, 0.01, (b, 2, 3)), jnp.float32),

@@ -16,6 +16,7 @@ import pytest
 import scipy.special
 import scipy.stats
 
+from jaxdepth.models import outputs
 from jaxdepth import photometric
 from jaxdepth.data.batch import Batch
 from jaxdepth.objectives import monodepth2 as md2, vdn
@@ -181,8 +182,8 @@ def test_fixed_prior_is_the_paper_truncated_normal():
 
 def test_scale_head_clip():
     raw = jnp.asarray([-10.0, -0.5, 0.0, 1.0, 10.0, 100.0])
-    np.testing.assert_allclose(np.asarray(vdn.clip_scale(raw)),
-                               np.clip(np.asarray(raw) + vdn.SCALE_OFFSET, 1e-6, 3.0))
+    np.testing.assert_allclose(np.asarray(outputs.clip_scale(raw)),
+                               np.clip(np.asarray(raw) + outputs.SCALE_OFFSET, 1e-6, 3.0))
     from jaxdepth.config import Config, replace
 
     cfg = replace(Config(), vdn=dict(scale_init=0.02, scale_gain=0.05))

@@ -14,6 +14,7 @@ from absl import flags
 
 from jaxdepth.data.splits import TRAIN_SPLITS
 from jaxdepth import config as cfg_lib
+from jaxdepth.config.fields import help_of
 
 FLAGS = flags.FLAGS
 
@@ -163,25 +164,53 @@ _HELP = {
 _SECTIONS = tuple((f.name, f.default_factory) for f in dataclasses.fields(cfg_lib.Config))
 
 
-def _define(name, default, help_):
-    if isinstance(default, bool):
-        flags.DEFINE_bool(name, default, help_)
+def _define(name, default, help_, meta=None, fl=FLAGS):
+    meta = meta or {}
+    if meta.get("multi"):
+        flags.DEFINE_multi_string(name, list(default) if default else None, help_, flag_values=fl)
+    elif meta.get("choices"):
+        flags.DEFINE_enum(name, default, list(meta["choices"]), help_, flag_values=fl)
+    elif isinstance(default, bool):
+        flags.DEFINE_bool(name, default, help_, flag_values=fl)
     elif isinstance(default, int):
-        flags.DEFINE_integer(name, default, help_)
+        flags.DEFINE_integer(name, default, help_, flag_values=fl)
     elif isinstance(default, float):
-        flags.DEFINE_float(name, default, help_)
+        flags.DEFINE_float(name, default, help_, flag_values=fl)
     elif isinstance(default, tuple):
-        flags.DEFINE_list(name, [str(v) for v in default], help_)
+        flags.DEFINE_list(name, [str(v) for v in default], help_, flag_values=fl)
     else:
-        flags.DEFINE_string(name, default, help_)
+        flags.DEFINE_string(name, default, help_, flag_values=fl)
+    if meta.get("required"):
+        flags.mark_flag_as_required(name, flag_values=fl)
+
+
+def define_flags(cls, fl=FLAGS) -> None:
+    """Defines one absl flag per field of the dataclass `cls`, named as the field, with the
+    field's default and `setting` help, choices and requiredness (idempotent: a flag already
+    defined is kept)."""
+    for f in dataclasses.fields(cls):
+        if f.name not in fl:
+            _define(f.name, f.default, _HELP.get(f.name) or help_of(f), f.metadata, fl)
+
+
+def from_flags(cls, fl=FLAGS):
+    """An instance of the dataclass `cls` from the parsed flags of its fields (tuple and
+    repeated fields as tuples, items converted to the field's item type)."""
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        value = fl[f.name].value
+        if isinstance(f.default, tuple) or f.metadata.get("multi"):
+            item = f.metadata.get("item") or (int if f.default and isinstance(f.default[0], int)
+                                              else str)
+            value = _int_tuple(f.name, value) if item is int else tuple(value or ())
+        kwargs[f.name] = value
+    return cls(**kwargs)
 
 
 def define_train_flags():
     """Defines one flag per `Config` field (idempotent)."""
     for _, cls in _SECTIONS:
-        for f in dataclasses.fields(cls):
-            if f.name not in FLAGS:
-                _define(f.name, f.default, _HELP.get(f.name, f.name))
+        define_flags(cls)
 
 
 def _int_tuple(name, values):
@@ -193,15 +222,7 @@ def _int_tuple(name, values):
 
 def config_from_flags(fl=FLAGS) -> cfg_lib.Config:
     """Reads the parsed flags into a validated `Config`."""
-    sections = {}
-    for section, cls in _SECTIONS:
-        kwargs = {}
-        for f in dataclasses.fields(cls):
-            value = fl[f.name].value
-            if isinstance(f.default, tuple):
-                value = _int_tuple(f.name, value)
-            kwargs[f.name] = value
-        sections[section] = cls(**kwargs)
+    sections = {section: from_flags(cls, fl) for section, cls in _SECTIONS}
     return cfg_lib.validate(cfg_lib.Config(**sections))
 
 

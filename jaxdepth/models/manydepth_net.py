@@ -19,7 +19,7 @@ restored with it, replicated like the BatchNorm statistics.
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import flax.linen as nn
 import jax
@@ -31,6 +31,7 @@ from jaxdepth.models.depth_decoder import DepthDecoder
 from jaxdepth.models.layers import (BatchNorm, resnet_kernel_init, torch_default_bias_init,
                                     torch_default_kernel_init)
 from jaxdepth.models.monodepth2_net import DepthNet, PoseNet, encoder_channels
+from jaxdepth.models.outputs import ManyDepthOutputs
 from jaxdepth.models.resnet import RESNET_LAYOUTS, BasicBlock, Bottleneck
 
 # ResnetEncoder's input normalisation (Monodepth2: one mean / std for all channels).
@@ -39,28 +40,6 @@ _STAGE_WIDTHS = (64, 128, 256, 512)
 # Lookup modes of the training augmentations (per sample).
 LOOKUP_REAL, LOOKUP_STATIC, LOOKUP_MISSING = 0, 1, 2
 NEVER = 2 ** 31 - 1
-
-
-class ManyDepthOutputs(NamedTuple):
-    """What `ManyDepthNet` returns.
-
-    disps:         tuple over scales of (B, H / 2^s, W / 2^s, 1) multi-frame sigmoid disparity.
-    teacher_disps: the same for the single-frame teacher.
-    axisangle, translation: (B, S, 3) per source frame (frame_ids[1:] order), as predicted.
-    argmin_depth:  (B, H / 4, W / 4, 1) depth of the cheapest cost-volume hypothesis.
-    observed:      (B, H / 4, W / 4, 1) float, 1 where every hypothesis had a valid sample.
-    lookup_mode:   (B,) int32, LOOKUP_REAL / LOOKUP_STATIC / LOOKUP_MISSING.
-    depth_bins:    (2,) the (min, max) depth range the cost volume used.
-    """
-
-    disps: tuple
-    teacher_disps: tuple
-    axisangle: jax.Array
-    translation: jax.Array
-    argmin_depth: jax.Array
-    observed: jax.Array
-    lookup_mode: jax.Array
-    depth_bins: jax.Array
 
 
 class MatchingEncoder(nn.Module):

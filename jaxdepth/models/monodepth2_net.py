@@ -17,7 +17,7 @@ from jaxdepth.models.depth_decoder import DepthDecoder
 from jaxdepth.models.pose_cnn import PoseCNN
 from jaxdepth.models.pose_decoder import PoseDecoder
 from jaxdepth.models.resnet import ResnetEncoder
-from jaxdepth.objectives.monodepth2 import DepthPoseOutputs
+from jaxdepth.models.outputs import DepthPoseOutputs
 
 
 def encoder_channels(num_layers: int) -> tuple:

@@ -19,7 +19,7 @@ import numpy as np
 from jaxdepth import planes
 from jaxdepth.geometry import invert_K
 from jaxdepth.models.monodepth2_net import DepthNet, PoseNet, source_frame_poses
-from jaxdepth.objectives.planes import PlanesOutputs
+from jaxdepth.models.outputs import PlanesOutputs
 
 INPUT_CHANNELS = (3, 4, 6)
 

@@ -35,9 +35,8 @@ from jaxdepth.models.depth_decoder import DepthDecoder
 from jaxdepth.models.monodepth2_net import (DepthNet, PoseNet, encoder_channels,
                                             source_frame_poses)
 from jaxdepth.models.resnet import ResnetEncoder
-from jaxdepth.objectives.monodepth2 import DepthPoseOutputs
-from jaxdepth.objectives.self_teaching import SelfTeachingOutputs
-from jaxdepth.objectives.vdn import VDNOutputs, clip_scale
+from jaxdepth.models.outputs import (DepthPoseOutputs, SelfTeachingOutputs, VDNOutputs,
+                                     clip_scale)
 
 
 def flat_colour_init(key, shape, dtype=jnp.float32):

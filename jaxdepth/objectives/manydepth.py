@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxdepth import geometry, photometric
+from jaxdepth.models.outputs import DepthPoseOutputs
 from jaxdepth.objectives import monodepth2 as md2
 
 # ManyDepth: mask-normalised means divide by (sum of the mask + 1e-7).
@@ -106,7 +107,7 @@ def manydepth_loss(outputs, batch, key, *, frame_ids: Sequence[int], scales, min
                    max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3, automask=True,
                    identity_noise=1e-5, consistency_weight=1.0, multi_pose_gradient=False):
     """ManyDepth's training loss (module docstring). Returns (loss, aux dict of scalars)."""
-    teacher_out = md2.DepthPoseOutputs(outputs.teacher_disps, outputs.axisangle,
+    teacher_out = DepthPoseOutputs(outputs.teacher_disps, outputs.axisangle,
                                        outputs.translation)
     teacher_loss, teacher_aux = md2.monodepth2_loss(
         teacher_out, batch, key, frame_ids=frame_ids, scales=scales, min_depth=min_depth,

@@ -28,26 +28,13 @@ or, with ground-truth poses (the ScanNet protocol, `pose_fn=ground_truth_poses`)
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
 
 from jaxdepth import geometry, photometric
-
-
-class DepthPoseOutputs(NamedTuple):
-    """What the Monodepth2 network pair returns.
-
-    disps:       tuple over scales of (B, H / 2^s, W / 2^s, 1) sigmoid disparity.
-    axisangle:   (B, S, 3) per source frame (frame_ids[1:] order), as predicted; None
-                 when the network has no pose branch (ground-truth poses).
-    translation: (B, S, 3), or None likewise.
-    """
-
-    disps: tuple
-    axisangle: jax.Array
-    translation: jax.Array
+from jaxdepth.models.outputs import DepthPoseOutputs
 
 
 def source_poses(axisangle, translation, frame_ids: Sequence[int]):

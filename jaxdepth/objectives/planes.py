@@ -24,30 +24,14 @@ Total = mean over scales of (L_p,s + lambda L_s,s / 2^s + alpha L_n,s).
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple
+
 
 import jax
 import jax.numpy as jnp
 
 from jaxdepth import geometry, photometric, planes
+from jaxdepth.models.outputs import PlanesOutputs
 from jaxdepth.objectives import monodepth2 as md2
-
-
-class PlanesOutputs(NamedTuple):
-    """What `PlanesNet` returns.
-
-    disps:       tuple over scales of (B, H / 2^s, W / 2^s, 1) sigmoid-range disparity, the
-                 input of `geometry.disp_to_depth` (with N2D: the planes' own-pixel inverse
-                 depth mapped back to (0, 1), see `planes.bounded_planes`).
-    coeffs:      tuple over scales of (B, H / 2^s, W / 2^s, 3) plane coefficients n with
-                 n^T P = 1 in the camera frame (empty tuple without N2D).
-    axisangle:   (B, S, 3), translation: (B, S, 3) per source frame (frame_ids[1:] order).
-    """
-
-    disps: tuple
-    coeffs: tuple
-    axisangle: jax.Array
-    translation: jax.Array
 
 
 # ----------------------------------------------------------------------------- L_s variants

@@ -15,21 +15,11 @@ b = exp(s) at scale 0 is the uncertainty (sigmoid-disparity units).
 """
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 
+from jaxdepth.models.outputs import SelfTeachingOutputs
 from jaxdepth.objectives import monodepth2 as md2
-
-
-class SelfTeachingOutputs(NamedTuple):
-    """disps, log_scales: tuples over scales of (B, H / 2^s, W / 2^s, 1) student outputs;
-    teacher_disp: (B, H, W, 1) the teacher's scale-0 sigmoid disparity (no gradient)."""
-
-    disps: tuple
-    log_scales: tuple
-    teacher_disp: jax.Array
 
 
 def laplacian_nll(pred, target, log_scale):

@@ -45,55 +45,14 @@ for locations inside the interval (always the case here).
 from __future__ import annotations
 
 import functools
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from jaxdepth import geometry, photometric, priors
+from jaxdepth.models.outputs import VDNOutputs, clip_scale
 from jaxdepth.objectives import monodepth2 as md2, vdn_posterior
-
-
-class VDNOutputs(NamedTuple):
-    """What the VDN network returns (also used by the photometric-uncertainty baseline,
-    whose second head is a log photometric scale instead of a disparity scale).
-
-    disps:         tuple over scales of (B, H / 2^s, W / 2^s, 1) sigmoid disparity (location).
-    scales:        tuple over scales of (B, H / 2^s, W / 2^s, 1) second-head output.
-    axisangle:     (B, F - 1, 3) per source frame; translation: (B, F - 1, 3); both None
-                   without a pose network (ground-truth poses).
-    pseudo_disps:  None, or tuple over scales of (K, H / 2^s, W / 2^s, 1): the location the
-                   network predicts for each VampPrior pseudo-image.
-    pseudo_scales: None, or tuple over scales of (K, H / 2^s, W / 2^s, 1).
-    """
-
-    disps: tuple
-    scales: tuple
-    axisangle: jax.Array
-    translation: jax.Array
-    pseudo_disps: Optional[tuple] = None
-    pseudo_scales: Optional[tuple] = None
-
-
-SCALE_MIN, SCALE_MAX = 1e-6, 3.0   # VDN's clip of the scale head (paper §4.1)
-# The scale head is linear, scale = clip(init + gain * raw). The freshly initialised head
-# outputs raw values of about +-0.3 around 0. Without an offset half of all pixels (and of the
-# pseudo-image pixels) would start at the 1e-6 floor, where the clip has no gradient and the
-# VampPrior is a mixture of needles: log p(x) ~ -(x - mu_k)^2 / 2e-12, a KL of ~1e10 nats per
-# pixel (measured on the tiny synthetic set) that swamps the photometric term.
-# An offset of 0.5 with gain 1 (SCALE_OFFSET) avoids that but starts far too broad: scene
-# disparities are mostly 0.01-0.5, so sigma 0.5 makes the truncated normal almost independent
-# of its location (no photometric gradient reaches mu) and on the synthetic driving data the
-# posterior never narrowed (mean sigma 2.2-2.6 after 500 steps, the fixed prior's 2.0).
-# The configs therefore start at sigma = 0.02 +- 0.015 (--scale_init 0.02, --scale_gain 0.05).
-SCALE_OFFSET = 0.5
-
-
-def clip_scale(raw, init=SCALE_OFFSET, gain=1.0):
-    """VDN scale head: linear output init + gain * raw clipped to [1e-6, 3]. Below 1e-6 the
-    posterior is a delta whose log density (-log sigma) and its gradients blow up; above 3
-    the truncated normal on [1 / max_depth, 1 / min_depth] is already nearly uniform."""
-    return jnp.clip(init + gain * raw, SCALE_MIN, SCALE_MAX)
 
 
 def scale_head(cfg):
