@@ -116,7 +116,7 @@ def child(args):
         return common.child_result({"row": row, "env": common.environment()})
     cfg = make_config(label, int(batch_size), args.height, args.width)
     method = methods.get(cfg)
-    optimizer, _ = step.make_optimizer(cfg, steps_per_epoch=1000)
+    optimizer, _ = methods.make_optimizer(cfg, steps_per_epoch=1000)
     mesh = step.make_mesh()
     batch = step.put_batch(synthetic_batch(cfg), mesh)
     key = jax.random.key(0)

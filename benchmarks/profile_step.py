@@ -288,7 +288,7 @@ def child(args):
     label, batch_size = args.config.split(":")
     cfg = bts.make_config(label, int(batch_size), args.height, args.width)
     method = methods.get(cfg)
-    optimizer, _ = step.make_optimizer(cfg, steps_per_epoch=1000)
+    optimizer, _ = methods.make_optimizer(cfg, steps_per_epoch=1000)
     mesh = step.make_mesh()
     batch = step.put_batch(bts.synthetic_batch(cfg), mesh)
     key = jax.random.key(0)

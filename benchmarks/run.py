@@ -5,10 +5,11 @@ benchmark, a summary, and one JSON file per benchmark.
       [--cache DIR] [--args NAME="--flag value ..."]
 
 Benchmarks (in run order): truncnorm, vdn_hotpath, train_step, inference, tsdf, manydepth,
-profile, loader, mesh_metrics. `--quick` runs every one at small shapes (minutes, not the numbers to
-report). Output: `<out>/<name>.json` per benchmark (default benchmarks/results/; versions,
-device, XLA_FLAGS, shapes, medians with min / max, compile time, peak RSS) and
-`<out>/run.json` (the summary, with every table as markdown under "markdown" for
+profile, loader, mesh_metrics, compare_pytorch. `--quick` runs every one at small shapes
+(minutes, not the numbers to report; compare_pytorch then times inference only). Output:
+`<out>/<name>.json` per benchmark (default benchmarks/results/; versions, device, XLA_FLAGS,
+shapes, medians with min / max, compile time, peak RSS) and `<out>/run.json` (the summary,
+with every table as markdown under "markdown" for
 benchmarks/README.md: `python -c "import json; print(json.load(open('run.json'))['markdown'])"`).
 
 Peak RSS per benchmark is os.wait4's resource usage of its process (the largest of it and
@@ -46,6 +47,7 @@ SUITE = {
     "mesh_metrics": ("bench_mesh_metrics.py", ["--points", "5000", "--trimesh_points", "50",
                                                "--brute_points", "32", "--meshes", "grid"],
                      [], 1800),
+    "compare_pytorch": ("compare_pytorch.py", ["--configs", "infer_b1"], [], 3600),
 }
 EXTERNAL = {"loader": "bench_loader.json", "mesh_metrics": "bench_mesh_metrics.json"}
 

@@ -8,30 +8,24 @@
 (encoder.pth, depth.pth, pose_encoder.pth, pose.pth), or any of these saved as .npz.
 PyTorch is needed only for .pth / .pt files (loaded with weights_only=True).
 """
-from absl import app, flags
+from absl import app
 
 from jaxdepth import cli
+from jaxdepth.config import flags
+from jaxdepth.config.tools import ConvertWeightsFlags
 from jaxdepth.models import convert
 
-_INPUT = flags.DEFINE_string("input", None, "checkpoint file (.pth/.pt/.npz) or model folder")
-_OUTPUT = flags.DEFINE_string("output", None, "output .npz file, or folder for one per part")
-_NUM_LAYERS = flags.DEFINE_enum("num_layers", None, ["18", "34", "50", "101", "152"],
-                                "ResNet depth; default: read from the weights (checked if set)")
-_NUM_INPUT_IMAGES = flags.DEFINE_integer(
-    "num_input_images", None, "frames stacked at the ResNet input; from a 3-channel conv1, "
-    "e.g. 2 builds Monodepth2's pose encoder (tiled, averaged); default: as stored",
-    lower_bound=1)
-flags.mark_flags_as_required(["input", "output"])
+flags.define_flags(ConvertWeightsFlags)
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
-    num_layers = int(_NUM_LAYERS.value) if _NUM_LAYERS.value else None
-    cli.check_writable(_OUTPUT.value, "output", is_dir=not _OUTPUT.value.endswith(".npz"))
+    opts = flags.from_flags(ConvertWeightsFlags)
+    cli.check_writable(opts.output, "output", is_dir=not opts.output.endswith(".npz"))
     # a garbage, truncated or pickled-object file is a DataError naming it (one line, exit 2)
-    written = convert.convert_checkpoint(_INPUT.value, _OUTPUT.value, num_layers,
-                                         _NUM_INPUT_IMAGES.value)
+    written = convert.convert_checkpoint(opts.input, opts.output, opts.resnet_layers,
+                                         opts.num_input_images)
     for path in written:
         print(f"wrote {path}")
 

@@ -5,18 +5,20 @@ disparity and prints the photometric error against wrong disparities.
 
 Data: skimage.data.stereo_motorcycle (Middlebury 2014, shipped with scikit-image).
 """
-from absl import flags, logging
+from absl import logging
 
 from jaxdepth import cli, demo
+from jaxdepth.config import flags
+from jaxdepth.config.tools import DemoCoreFlags
 
-_DOWNSAMPLE = flags.DEFINE_integer("downsample", 4, "integer image reduction factor")
-_SHIFT = flags.DEFINE_float("shift", 2.0, "pixels added to the true disparity (reduced size)")
+flags.define_flags(DemoCoreFlags)
 
 
 def main(argv):
     del argv
     logging.set_verbosity(logging.WARNING)  # keep jax's backend probing off the output
-    result = demo.demo(downsample=_DOWNSAMPLE.value, shift=_SHIFT.value)
+    opts = flags.from_flags(DemoCoreFlags)
+    result = demo.demo(downsample=opts.downsample, shift=opts.shift)
     h, w, _ = result["shape"]
     print(f"motorcycle pair at {w}x{h}: mean reprojection error of right -> left warp")
     for name in ("true", "constant", "shifted"):

@@ -7,40 +7,22 @@ least-squares scale and without it (metric models trained with velocity / GPS).
       --data_path data/synthetic_driving \
       --split_file data/synthetic_driving/splits/test_files.txt
 """
-from absl import app, flags
-
 from jaxdepth import cli
+from jaxdepth.config import flags
+from jaxdepth.config.evaluation import EvaluatePoseFlags
 
-flags.DEFINE_string("checkpoint", None, "run directory or checkpoint folder", required=True)
-flags.DEFINE_string("data_path", None, "KITTI odometry root (sequences/, poses/), or the KITTI "
-                    "raw / synthetic root with --split_file", required=True)
-flags.DEFINE_list("sequences", ["9", "10"], "odometry sequences (shipped splits/odom/"
-                  "test_files_NN.txt)")
-flags.DEFINE_string("split_file", "", "KITTI raw layout split instead of odometry sequences; "
-                    "ground truth from the oxts poses")
-flags.DEFINE_string("img_ext", "", "image extension (default: detected)")
-flags.DEFINE_integer("batch_size", 8, "prediction batch size")
-flags.DEFINE_string("output", "", "write the results as JSON here")
-FLAGS = flags.FLAGS
+flags.define_flags(EvaluatePoseFlags)
 
 
 def main(argv):
     del argv
-    from jaxdepth.config.flags import quiet_library_logs
+    flags.quiet_library_logs()
+    opts = flags.from_flags(EvaluatePoseFlags)   # flag errors first, before the slow imports
+    # jax and orbax after parsing: --help stays quick and lists this tool's flags only
+    from jaxdepth.evaluation import commands
 
-    quiet_library_logs()
-    from jaxdepth.evaluation.pose import evaluate_pose_checkpoint
-
-    try:
-        sequences = [int(s) for s in FLAGS.sequences]
-    except ValueError:
-        raise app.UsageError(f"--sequences={','.join(FLAGS.sequences)}: expected integers")
-    cli.check_writable(FLAGS.output, "output")   # before the long work
     # bad input (ConfigError, DataError, OSError, ValueError): one line, exit 2, via cli.run
-    res = evaluate_pose_checkpoint(
-        FLAGS.checkpoint, FLAGS.data_path, sequences=sequences, split_file=FLAGS.split_file,
-        batch_size=FLAGS.batch_size, img_ext=FLAGS.img_ext, output=FLAGS.output)
-    print(res["table"])
+    commands.evaluate_pose(opts)
 
 
 if __name__ == "__main__":

@@ -10,34 +10,24 @@ where two inputs share a stem (a.jpg, a.png -> a_jpg, a_png). A folder's earlier
 not read as inputs. With a multi-frame checkpoint a folder is a video: each frame uses the
 one before it.
 """
-from absl import app, flags
+from absl import app
 
 from jaxdepth import cli
+from jaxdepth.config import flags
+from jaxdepth.config.evaluation import InferFlags
 
-flags.DEFINE_string("checkpoint", None, "run directory or checkpoint folder, or a Monodepth2 "
-                    "weights folder (encoder.pth, depth.pth, or their .npz conversion)",
-                    required=True)
-flags.DEFINE_string("output_dir", "", "where to write (default: beside the inputs)")
-FLAGS = flags.FLAGS
+flags.define_flags(InferFlags)
 
 
 def main(argv):
-    from jaxdepth.config.flags import quiet_library_logs
-
-    quiet_library_logs()
+    flags.quiet_library_logs()
     if len(argv) not in (2, 3):
         raise app.UsageError("give one IMAGE_OR_FOLDER, or a PREVIOUS TARGET frame pair")
-    import os
+    # jax and orbax after parsing: --help stays quick and lists this tool's flags only
+    from jaxdepth.evaluation import commands
 
-    from jaxdepth.evaluation.infer import infer, list_images
-
-    target = argv[-1]
     # bad input (ConfigError, DataError, OSError, ValueError): one line, exit 2, via cli.run
-    paths = sum((list_images(p, log=print) for p in argv[1:]), [])
-    out = FLAGS.output_dir or (target if os.path.isdir(target) else os.path.dirname(target))
-    cli.check_writable(out or ".", "output_dir", is_dir=True)   # before loading the model
-    written = infer(paths, FLAGS.checkpoint, out or ".")
-    print(f"wrote {len(written)} files to {out or '.'}")
+    commands.infer(flags.from_flags(InferFlags), argv[1:])
 
 
 if __name__ == "__main__":

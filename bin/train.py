@@ -22,15 +22,10 @@ def main(argv):
     # ConfigError, DataError, OSError, TrainingDiverged: one line, exit status 2 (cli.run)
     cfg = jd_flags.config_from_flags()
     check_files(cfg)   # the files flags name, before the (slow) training imports
-    from jaxdepth.training.loop import train
+    # jax and orbax after parsing: --help and --dry_run stay quick
+    from jaxdepth.evaluation import commands
 
-    summary = train(cfg, flags_text=jd_flags.effective_flags())
-    print(f"finished at step {summary['step']}; run directory: {summary['run_dir']}")
-    if cfg.run.evaluate_after:
-        from jaxdepth.evaluation.depth import evaluate_after_training
-
-        evaluate_after_training(cfg)
-
+    commands.train(cfg, flags_text=jd_flags.effective_flags())
 
 if __name__ == "__main__":
     cli.run(main, flags_parser=train_flags_parser(__doc__))

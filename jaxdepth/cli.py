@@ -21,20 +21,19 @@ from typing import Callable, Sequence, Tuple, Type
 
 from absl import app, flags
 
+from jaxdepth.config import ConfigError, require_writable
+from jaxdepth.config.flags import define_flags, grouped_help_parser
+from jaxdepth.config.tools import ReportingFlags
+from jaxdepth.data.errors import DataError
 from jaxdepth.data.io import atomic_open
 
 EXIT_BAD_INPUT = 2
 
-if "verbose" not in flags.FLAGS:
-    flags.DEFINE_bool("verbose", False, "on bad input, show the Python traceback as well as "
-                      "the one-line message")
+define_flags(ReportingFlags)
 
 
 def user_errors(extra: Sequence[Type[BaseException]] = ()) -> Tuple[Type[BaseException], ...]:
     """The exception classes that mean bad input rather than a bug in jaxdepth."""
-    from jaxdepth.data.errors import DataError
-    from jaxdepth.config import ConfigError
-
     out = [ConfigError, DataError, OSError, pickle.UnpicklingError, app.UsageError]
     loop = sys.modules.get("jaxdepth.training.loop")   # imported only by scripts that train
     if loop is not None and hasattr(loop, "TrainingDiverged"):
@@ -98,8 +97,6 @@ def run(main: Callable, extra_errors: Sequence[Type[BaseException]] = (),
             fail(one_line(err))
 
     if flags_parser is None:   # every script: --help lists its own flags, grouped
-        from jaxdepth.config.flags import grouped_help_parser
-
         flags_parser = grouped_help_parser(getattr(sys.modules["__main__"], "__doc__", "") or "",
                                            parse=_parse_flags)
     app.run(wrapped, flags_parser=flags_parser)
@@ -110,8 +107,6 @@ def run(main: Callable, extra_errors: Sequence[Type[BaseException]] = (),
 def check_writable(path: str, flag: str, is_dir: bool = False) -> None:
     """Fails early, naming --flag, when `path` (a file, or with is_dir a folder) could not be
     written: checked before the long work, so none of it is lost to a read-only folder."""
-    from jaxdepth.config import require_writable
-
     require_writable(flag, path, is_dir)
 
 

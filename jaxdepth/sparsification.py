@@ -18,6 +18,8 @@ AURG ~ +1 % of the full-image metric, not 0 (the same convention as the publishe
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 METRICS = ("abs_rel", "rmse", "a1")
 NUM_STEPS = 50
@@ -112,9 +114,6 @@ def plot_sparsification(curves, path, title=None):
     Each method's curve is solid and its oracle dashed in the same colour. Uses matplotlib's
     Agg canvas directly, so the global backend is left untouched. Returns path.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     if not curves:
         raise ValueError("plot_sparsification: curves is empty")
     fig = Figure(figsize=(5.0, 3.6), dpi=100)

@@ -46,7 +46,7 @@ def test_bad_flags_name_the_flag(data_root, tmp_path):
 
 
 def test_flagfile_values_and_overrides():
-    code = ("from jaxdepth.training import flags as F; F.define_train_flags(); "
+    code = ("from jaxdepth.config import flags as F; F.define_train_flags(); "
             "F.FLAGS(['t', '--flagfile', 'configs/kitti.flags', '--batch_size', '4']); "
             "c = F.config_from_flags(); "
             "print(c.optim.batch_size, c.data.height, c.data.width, c.data.split, "

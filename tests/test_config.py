@@ -45,7 +45,7 @@ def test_validate_names_the_flag(changes, flag):
 def test_lr_boundary_is_exact_epoch_count():
     # 15 epochs at the initial rate, then the decayed one (no PyTorch >= 1.1 off-by-one)
     cfg = Config()
-    opt, schedule = S.make_optimizer(cfg, steps_per_epoch=10)
+    opt, schedule = methods.make_optimizer(cfg, steps_per_epoch=10)
     assert float(schedule(149)) == pytest.approx(1e-4)
     assert float(schedule(150)) == pytest.approx(1e-5)
     assert C.lr_boundaries(cfg.optim, 10) == {150: 0.1}
@@ -62,7 +62,7 @@ def _random_resnet_variables(seed=0):
 def test_imagenet_weights_fill_both_encoders_and_average_conv1(tmp_path):
     cfg = replace(Config(), data=dict(height=64, width=96), optim=dict(batch_size=1))
     m = methods.get(cfg)
-    opt, _ = S.make_optimizer(cfg, 10)
+    opt, _ = methods.make_optimizer(cfg, 10)
     from jaxdepth.data.batch import Batch
 
     spec = Batch(images=jax.ShapeDtypeStruct((1, 3, 64, 96, 3), jnp.float32),

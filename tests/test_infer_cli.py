@@ -79,7 +79,7 @@ def test_vdn_inference_writes_uncertainty_distinct_names_and_skips_own_outputs(v
         assert png.shape == shape + (3,) and png.reshape(-1, 3).std(0).max() > 0
 
     # at the network's size nothing is resized: the files hold the posterior's own maps
-    from jaxdepth.evaluation.depth import load_checkpoint
+    from jaxdepth.evaluation.model import load_checkpoint
 
     _, method, variables = load_checkpoint(str(run))
     x = cv2.imread(str(folder / "b.png"))[..., ::-1].astype(np.float32)[None] / 255.0

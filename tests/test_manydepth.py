@@ -568,7 +568,7 @@ def test_cli_train_resume_evaluate_multiframe_and_infer_a_pair(tmp_path):
 
     run(train + ["--max_steps=2"])
     assert "resumed from step 2" in run(train + ["--max_steps=3", "--resume"])
-    from jaxdepth.evaluation.depth import load_checkpoint
+    from jaxdepth.evaluation.model import load_checkpoint
 
     _, _, variables = load_checkpoint(str(run_dir))
     assert int(variables["batch_stats"]["num_updates"]) == 3

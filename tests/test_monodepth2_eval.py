@@ -177,7 +177,7 @@ def assert_rows_close(row, want, rtol=1e-5):
 # ------------------------------------------------------------------------------- the tests
 
 def test_post_process_is_monodepth2_ramp_blend():
-    from jaxdepth.evaluation.depth import post_process_disparity
+    from jaxdepth.evaluation.predict import post_process_disparity
 
     rng = np.random.default_rng(0)
     d, df = rng.random((3, 5, 60)), rng.random((3, 5, 60))

@@ -363,16 +363,14 @@ def test_config_validation_names_the_flag():
                              (dict(superpixel_method="quick"), "--superpixel_method=quick")):
         with pytest.raises(ConfigError, match=flag):
             validate(replace(base, planes=planes_cfg))
-    from jaxdepth.config.flags import _HELP
-
-    assert all(f.name in _HELP for f in dataclasses.fields(PlanesConfig))
+    assert all(f.metadata.get("help") for f in dataclasses.fields(PlanesConfig))
 
 
 def test_table4_flagfiles_parse():
     files = sorted((REPO / "configs" / "planes").glob("*.flags")) + [
         REPO / "configs" / "synthetic_planes.flags"]
     assert len(files) == 18
-    code = ("import sys; from jaxdepth.training import flags as F; F.define_train_flags()\n"
+    code = ("import sys; from jaxdepth.config import flags as F; F.define_train_flags()\n"
             "for p in sys.argv[1:]:\n"
             "    F.FLAGS.unparse_flags(); F.FLAGS(['t', '--flagfile', p])\n"
             "    c = F.config_from_flags()\n"
@@ -461,7 +459,7 @@ def test_planes_method_trains_and_predicts_consistent_planes(tmp_path):
     batch = next(iter(datasets.build_loaders(cfg).train.epoch(0)))
     assert batch.superpixels.shape == (2, 64, 96) and batch.superpixels.dtype == np.int32
     method = methods.get(cfg)
-    optimizer, _ = step_lib.make_optimizer(cfg, 10)
+    optimizer, _ = methods.make_optimizer(cfg, 10)
     spec = step_lib.batch_spec(batch)
     variables = _random_variables(jax.eval_shape(
         lambda b: method.model.init(jax.random.key(0), b, train=False), spec))
@@ -485,7 +483,7 @@ def test_planes_method_trains_and_predicts_consistent_planes(tmp_path):
     np.testing.assert_allclose(np.asarray(back), out["disp"], rtol=1e-5, atol=tol)
     # evaluation (predict_split) feeds the loader's K and superpixels too, never the
     # recompute-at-prediction-size fallback
-    from jaxdepth.evaluation.depth import predict_split
+    from jaxdepth.evaluation.predict import predict_split
 
     seen, real = [], method.predict
 

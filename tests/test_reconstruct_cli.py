@@ -42,7 +42,7 @@ def md2_run(root, tmp_path_factory):
 
 
 def test_gt_pose_training_has_no_pose_network_and_warps_with_the_gt_poses(md2_run):
-    from jaxdepth.evaluation.depth import load_checkpoint
+    from jaxdepth.evaluation.model import load_checkpoint
 
     run, summary = md2_run
     assert summary["step"] == 1 and np.isfinite(summary["metrics"]["loss"])
@@ -67,7 +67,7 @@ def vdn_checkpoint(root, run_dir):
     write_run_files(cfg)
     method = methods.get(cfg)
     loaders = build_loaders(cfg)
-    optimizer, _ = step_lib.make_optimizer(cfg, loaders.steps_per_epoch)
+    optimizer, _ = methods.make_optimizer(cfg, loaders.steps_per_epoch)
     batch = next(iter(loaders.train.epoch(0)))
     state = step_lib.init_state(method.model, optimizer, jax.random.key(0), batch)
     ck = ckpt_lib.Checkpointer(str(run_dir), async_save=False)

@@ -12,6 +12,7 @@ import pytest
 
 from jaxdepth.data import augment
 from jaxdepth.data import superpixels as sp
+from jaxdepth.data import superpixel_cache as spc
 from jaxdepth.data.kitti import KITTIRawDataset
 
 from training_fixtures import REPO, make_dataset, subprocess_env
@@ -117,16 +118,16 @@ def test_cache_is_used_only_for_the_same_method_parameters_and_size(tmp_path):
 
 
 def test_precompute_is_resumable_and_recomputes_stale_entries(data_root):
-    paths = sp.split_image_paths(str(data_root), [_split(data_root)])
+    paths = spc.split_image_paths(str(data_root), [_split(data_root)])
     settings = sp.SuperpixelSettings(min_size=20)
-    first = sp.precompute(paths, settings, num_workers=2, executor="thread", progress=False)
+    first = spc.precompute(paths, settings, num_workers=2, executor="thread", progress=False)
     assert first == {"total": len(paths), "skipped": 0, "computed": len(paths)}
-    again = sp.precompute(paths, settings, num_workers=2, executor="thread", progress=False)
+    again = spc.precompute(paths, settings, num_workers=2, executor="thread", progress=False)
     assert again["computed"] == 0 and again["skipped"] == len(paths)
     os.remove(sp.cache_path(paths[0], "felzenszwalb"))
-    assert sp.precompute(paths, settings, 2, "thread", False)["computed"] == 1
+    assert spc.precompute(paths, settings, 2, "thread", False)["computed"] == 1
     stale = sp.SuperpixelSettings(min_size=21)
-    assert sp.precompute(paths[:3], stale, 2, "thread", False)["computed"] == 3
+    assert spc.precompute(paths[:3], stale, 2, "thread", False)["computed"] == 3
     from jaxdepth.data import io
 
     img = io.read_rgb(paths[0])

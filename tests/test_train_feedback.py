@@ -162,11 +162,11 @@ def test_cli_reports_data_devices_compiles_and_one_collapse_warning(tmp_path):
 
 
 def test_phase_labels_name_the_switch():
+    from jaxdepth import methods
     from jaxdepth.config import Config, replace
-    from jaxdepth.training.loop import phase_labels
 
     cfg = replace(Config(), loss=dict(method="manydepth", automask_warmup_epochs=1),
                   multiframe=dict(freeze_teacher_epoch=2), optim=dict(num_epochs=5))
-    assert phase_labels(cfg, [0, 10, 20], 10) == [
+    assert methods.get(cfg).phase_labels([0, 10, 20], 10) == [
         "automask warm-up, no automask", "automask on", "teacher and pose network frozen"]
-    assert phase_labels(Config(), [0], 10) == ["training"]
+    assert methods.get(Config()).phase_labels([0], 10) == ["training"]

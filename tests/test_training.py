@@ -123,7 +123,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data_root, tmp_path, 
     steps = sorted(int(d) for d in os.listdir(tmp_path / "nan" / "checkpoints") if d.isdigit())
     assert steps == [2]
     # the kept checkpoint is finite and resumable
-    from jaxdepth.evaluation.depth import load_checkpoint
+    from jaxdepth.evaluation.model import load_checkpoint
 
     _, _, variables = load_checkpoint(str(tmp_path / "nan"))
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(variables))

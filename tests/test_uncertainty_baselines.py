@@ -184,6 +184,7 @@ def test_pseudo_images_start_as_flat_random_colours():
 
 def test_self_teaching_loads_the_teacher_from_a_monodepth2_checkpoint(tmp_path):
     from jaxdepth.training.checkpoint import Checkpointer
+    from jaxdepth.training.loop import pretrained_state
 
     rng = np.random.default_rng(0)
     teacher_cfg = replace(Config(), data=dict(height=64, width=96))
@@ -199,7 +200,7 @@ def test_self_teaching_loads_the_teacher_from_a_monodepth2_checkpoint(tmp_path):
     spec = _param_shapes(student)
     state = {k: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), spec[k])
              for k in ("params", "batch_stats")}
-    loaded = student.load_pretrained(state, cfg)
+    loaded = pretrained_state(student, state, cfg)
     want = tvars["params"]["depth"]["decoder"]["head_0"]["kernel"]
     got = loaded["params"]["teacher"]["decoder"]["head_0"]["kernel"]
     np.testing.assert_array_equal(np.asarray(got), want)
@@ -209,7 +210,7 @@ def test_self_teaching_loads_the_teacher_from_a_monodepth2_checkpoint(tmp_path):
     # the student is left alone
     assert float(jnp.abs(loaded["params"]["depth"]["decoder"]["head_0"]["kernel"]).max()) == 0
     with pytest.raises(ConfigError, match="teacher_checkpoint"):
-        student.load_pretrained(state, replace(cfg, vdn=dict(teacher_checkpoint="/nope")))
+        pretrained_state(student, state, replace(cfg, vdn=dict(teacher_checkpoint="/nope")))
 
 
 @pytest.mark.parametrize("changes, flag", [

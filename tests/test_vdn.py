@@ -207,7 +207,7 @@ def vdn_run(tmp_path_factory):
 
 
 def test_vdn_trains_with_finite_loss_and_learns_the_pseudo_inputs(vdn_run):
-    from jaxdepth.evaluation.depth import load_checkpoint
+    from jaxdepth.evaluation.model import load_checkpoint
 
     _, run, summary = vdn_run
     losses = [loss for _, loss in summary["history"]]
@@ -224,7 +224,7 @@ def test_vdn_trains_with_finite_loss_and_learns_the_pseudo_inputs(vdn_run):
 def test_predicted_depth_is_the_mode_and_uncertainty_the_depth_variance(vdn_run):
     """Against scipy: the argmax of the density of D = 1 / X on a fine grid, and
     Var[1 / X] by numerical integration (the prediction uses 2000 samples)."""
-    from jaxdepth.evaluation.depth import load_checkpoint
+    from jaxdepth.evaluation.model import load_checkpoint
 
     root, run, _ = vdn_run
     cfg, method, variables = load_checkpoint(str(run))

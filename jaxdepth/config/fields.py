@@ -13,16 +13,19 @@ import dataclasses
 
 
 def setting(default, help: str, *, choices=None, required: bool = False, item=None,
-            multi: bool = False):
+            multi: bool = False, lower_bound=None):
     """A dataclass field with its flag's help text.
 
-    default:  immutable (a tuple for a list flag: comma-separated on the command line).
+    default:  immutable (a tuple for a list flag: comma-separated on the command line); None
+              for a flag without a default, whose type is then the field's annotation
+              (``Optional[int]``);
     choices:  the allowed strings (an enum flag); required: the flag must be given;
     item:     type of a tuple's items (default: that of the default's items, else str);
-    multi:    a repeatable string flag (``--x a --x b``), read as a tuple.
+    multi:    a repeatable string flag (``--x a --x b``), read as a tuple;
+    lower_bound: the smallest value a number flag accepts (checked while parsing).
     """
     metadata = {"help": help, "choices": tuple(choices) if choices else None,
-                "required": required, "multi": multi,
+                "required": required, "multi": multi, "lower_bound": lower_bound,
                 "item": item or (type(default[0]) if isinstance(default, tuple) and default
                                  else str)}
     return dataclasses.field(default=default, metadata=metadata)

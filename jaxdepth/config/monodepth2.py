@@ -15,12 +15,14 @@ from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 from absl import flags
 
-from jaxdepth import config as cfg_lib
-from jaxdepth.config.flags import (FLAGS, _SECTIONS, _prog, config_from_flags,
-                                     effective_flags, grouped_help_parser, own_flag_groups,
-                                     parse_flags_one_line)
+from jaxdepth.config.errors import ConfigError
+from jaxdepth.config.flags import (FLAGS, _SECTIONS, _prog, config_from_flags, define_flags,
+                                   effective_flags, grouped_help_parser, own_flag_groups,
+                                   parse_flags_one_line)
+from jaxdepth.config.tools import TrainCommandFlags
 
-class Monodepth2FlagError(cfg_lib.ConfigError):
+
+class Monodepth2FlagError(ConfigError):
     """A Monodepth2 flag that jaxdepth cannot honour with the same meaning; names the flag
     and the jaxdepth equivalent."""
 
@@ -323,14 +325,14 @@ def parse_train_argv(argv: Sequence[str], fl=FLAGS) -> List[str]:
     try:
         expanded = [argv[0]] + fl.read_flags_from_files(list(argv[1:]), force_gnu=True)
         translated, state = translate_monodepth2_argv(expanded, fl)
-    except (flags.Error, cfg_lib.ConfigError) as err:
+    except (flags.Error, ConfigError) as err:
         print(f"{prog}: {str(err).replace('ERROR:: ', '')}", file=sys.stderr)
         sys.exit(2)
     rest = parse_flags_one_line(translated, fl, prog)
     try:
         given = {m.group(1) for a in argv[1:] if (m := re.match(r"^--?([A-Za-z0-9_]+)", a))}
         notes = finish_monodepth2_flags(state, fl, given)
-    except cfg_lib.ConfigError as err:
+    except ConfigError as err:
         print(f"{prog}: {err}", file=sys.stderr)
         sys.exit(2)
     for note in notes:
@@ -338,7 +340,7 @@ def parse_train_argv(argv: Sequence[str], fl=FLAGS) -> List[str]:
     if "dry_run" in fl and fl["dry_run"].value:
         try:
             config_from_flags(fl)
-        except cfg_lib.ConfigError as err:
+        except ConfigError as err:
             print(f"{prog}: {err}", file=sys.stderr)
             sys.exit(2)
         sys.stdout.write(effective_flags(fl))
@@ -385,10 +387,7 @@ def train_flag_groups():
 def train_flags_parser(usage: str):
     """bin/train.py's `flags_parser`: grouped --help (`grouped_help_parser`) over
     `parse_train_argv`."""
-    if "dry_run" not in FLAGS:   # not a Config field: never written into flags.txt
-        flags.DEFINE_bool("dry_run", False, "parse and check the flags (Monodepth2's "
-                          "translated), print the effective flags as a flagfile (what "
-                          "<run_dir>/flags.txt would hold) and exit without training")
+    define_flags(TrainCommandFlags)   # --dry_run: not a Config field, not in flags.txt
     if "log_dir" in FLAGS:   # absl's flag; bin/train.py gives --log_dir Monodepth2's meaning
         FLAGS["log_dir"].help = ("bin/train.py reads --log_dir as Monodepth2 does (run "
                                  "directory <log_dir>/<model_name>), not as absl's log folder")

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import os
 import pathlib
-from typing import Iterable, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Iterable, List, NamedTuple, Optional, Tuple
+
+import numpy as np
 
 from jaxdepth.data.errors import SplitFileError
 
@@ -144,15 +146,8 @@ def shipped_train_split_file(name: str, which: str = "train",
 def eigen_to_benchmark_ids(root: Optional[os.PathLike] = None):
     """(652,) int64: the eigen test-split index of each eigen_benchmark line (Monodepth2's
     splits/benchmark/eigen_to_benchmark_ids.npy, read without unpickling)."""
-    import numpy as np
-
     path = pathlib.Path(root or splits_dir()) / EIGEN_TO_BENCHMARK_IDS
     try:
         return np.load(path, allow_pickle=False)
     except (OSError, ValueError) as err:
         raise SplitFileError(f"cannot read the eigen-to-benchmark map ({err})", str(path)) from None
-
-
-def format_split_lines(samples: Sequence[SplitLine]) -> str:
-    """Inverse of `parse_split_lines` (Monodepth2's format, one line per sample)."""
-    return "".join(f"{s}\n" for s in samples)

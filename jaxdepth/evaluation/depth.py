@@ -1,14 +1,16 @@
-"""Depth evaluation of a checkpoint: the Eigen protocol (as Monodepth2's evaluate_depth.py)
-on KITTI raw or on synthetic data in KITTI's layout, with the two trivial baselines the
-synthetic demo reports.
+"""Depth evaluation of a checkpoint: the Eigen protocol (as Monodepth2's evaluate_depth.py,
+`evaluation.protocol`) on KITTI raw or on synthetic data in KITTI's layout, for a model and /
+or saved disparities, with the sections asked for beside the depth rows: the two trivial
+baselines the synthetic demo reports, uncertainty (AUSE / AURG, plots, by material), moving
+objects, and the cost-volume rows of a multi-frame model.
 
-Per image: the predicted *disparity* is resized to the ground-truth size (bilinear), inverted,
-compared on GT in (1e-3, 80) m inside the Garg crop (velodyne GT) or on all valid pixels
-(improved / dense GT), per-image median scaling unless ``scaling='none'``, metrics averaged
-over images.
+`evaluate_checkpoint` combines small builders (`depth_rows`, `baseline_rows`,
+`uncertainty_columns`, `moving.evaluate_moving`, `multiframe.cost_volume_rows`, ...) from what
+a `DepthEvaluation` asks for.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from typing import Dict, List, Optional
@@ -16,116 +18,81 @@ from typing import Dict, List, Optional
 import cv2
 import numpy as np
 
-from jaxdepth import metrics
-from jaxdepth.data import gt_export
-from jaxdepth.data.kitti import KITTIRawDataset
-from jaxdepth.data.loader import BatchLoader
-from jaxdepth.data.splits import read_split_file
-from jaxdepth.training import checkpoint as ckpt_lib
 from jaxdepth import methods
-from jaxdepth.config import Config, replace
+from jaxdepth.config import Config, ConfigError, replace
+from jaxdepth.data import gt_export
+from jaxdepth.data.splits import read_split_file
+from jaxdepth.evaluation import moving as evm
+from jaxdepth.evaluation import multiframe as mfe
+from jaxdepth.evaluation import uncertainty as evu
+from jaxdepth.evaluation.model import load_model
+from jaxdepth.evaluation.predict import predict_maps, predict_split, supports_post_process
+from jaxdepth.evaluation.protocol import (evaluate_predictions, format_table,
+                                          resize_disparity_to_depth)
+from jaxdepth.training.datasets import split_file as training_split_file
 
-METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 # Monodepth2's stereo models: training baseline 0.1 vs KITTI's 0.54 m (evaluate_depth.py).
 STEREO_SCALE_FACTOR = 5.4
 
 
-def load_model(path: str):
-    """-> (config, method, variables, description) of a jaxdepth run directory / checkpoint
-    folder, or of a Monodepth2 weights folder (encoder.pth, depth.pth and optionally
-    pose_encoder.pth, pose.pth; or their .npz conversions). `description` says what was loaded
-    (the run and its step, or the Monodepth2 files and their training size)."""
-    from jaxdepth.models import pretrained
+@dataclasses.dataclass(frozen=True)
+class DepthEvaluation:
+    """What `evaluate_checkpoint` (and `benchmark_predictions`) evaluates, and how.
 
-    if pretrained.is_monodepth2_folder(path):
-        return _load_monodepth2(path)
-    # verified against its integrity record: a damaged checkpoint is a CheckpointError
-    state, record = ckpt_lib.load_for_inference(path)
-    cfg = Config.from_dict(record["config"])
-    method = methods.get(cfg)
-    directory, step = ckpt_lib.find_checkpoint(path)
-    step = record.get("step", step)
-    which = "best" if os.path.basename(directory) == "best" else "step"
-    desc = (f"checkpoint {os.path.abspath(path)}: {cfg.loss.method}, {which} {step} "
-            f"({directory}), {cfg.data.width}x{cfg.data.height}")
-    return cfg, method, {"params": state["params"], "batch_stats": state["batch_stats"]}, desc
-
-
-def load_checkpoint(path: str):
-    """-> (config, method, variables) of a jaxdepth run directory or checkpoint folder, or of a
-    Monodepth2 weights folder (`load_model`)."""
-    return load_model(path)[:3]
-
-
-def _load_monodepth2(path: str):
-    """`load_model` for a Monodepth2 weights folder: Monodepth2's network (ResNet encoder,
-    depth decoder, the separate-ResNet pose network when its weights are there) at the
-    training size stored in encoder.pth, with Monodepth2's depth range 0.1 .. 100."""
-    from jaxdepth.models.pretrained import load_monodepth2_folder
-
-    info = load_monodepth2_folder(path)
-    pose = info["pose_num_layers"]
-    cfg = replace(Config(), data=dict(height=info["height"], width=info["width"]),
-                  model=dict(num_layers=info["num_layers"], pose_num_layers=pose or 18,
-                             scales=info["scales"], pose_source="net" if pose else "gt",
-                             min_depth=0.1, max_depth=100.0),
-                  loss=dict(method="monodepth2"))
-    names = ", ".join(os.path.basename(f) for f in info["files"])
-    desc = (f"Monodepth2 weights {os.path.abspath(path)} ({names}): ResNet-"
-            f"{info['num_layers']}, {info['width']}x{info['height']}"
-            f"{', trained with stereo' if info['use_stereo'] else ''}")
-    return cfg, methods.get(cfg), info["variables"], desc
-
-
-def post_process_disparity(disp: np.ndarray, disp_flipped: np.ndarray) -> np.ndarray:
-    """Monodepth(v1)'s flip post-processing, as Monodepth2's `batch_post_process_disparity`.
-
-    disp: (N, H, W) prediction on the images; disp_flipped: (N, H, W) prediction on the
-    mirrored images, mirrored back. The left 5 % of columns take `disp_flipped`, the right
-    5 % `disp`, with linear ramps over the next 5 % to the mean of the two, which fills the
-    middle: each side's border is where that view's prediction sees no left-camera context."""
-    w = disp.shape[-1]
-    x = np.linspace(0.0, 1.0, w)
-    left = 1.0 - np.clip(20.0 * (x - 0.05), 0.0, 1.0)    # weight of disp_flipped at the left
-    right = left[::-1]                                     # weight of disp at the right
-    mean = 0.5 * (disp + disp_flipped)
-    return right * disp + left * disp_flipped + (1.0 - left - right) * mean
+    checkpoint: a jaxdepth run / checkpoint folder or a Monodepth2 weights folder
+    (`model.load_model`); may be "" with ext_disp.
+    gt, gt_file: ground truth ('velodyne': the Garg crop; 'improved') computed now, or read
+    from an exported .npz; scaling: 'median', 'none' or 'both' (a row per scaling);
+    pred_depth_scale_factor: depths are multiplied by it before any median scaling (5.4 for
+    Monodepth2's stereo models); post_process: Monodepth2's flip-and-average of the model's
+    disparity; num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN).
+    ext_disp: an (N, H, W) .npy of disparities (Monodepth2's --ext_disp_to_eval layout)
+    evaluated by the same protocol, as 'ext_disp (<scaling> scaling)' rows beside the model's
+    (or alone without a checkpoint); ext_disp_indices: a .npy of indices selecting its maps
+    (Monodepth2's eigen_to_benchmark_ids.npy).
+    save_pred_disps: write the model's (N, H, W) disparities at its resolution there
+    (Monodepth2's disps_<split>_split.npy), or the external ones without a model.
+    Sections:
+    baselines: a constant-depth row, and with train_split_file the mean training depth map;
+    uncertainty: AUSE / AURG (abs_rel, rmse, a1) of the method's 'uncertainty' map in each
+    model row and the table, the averaged curves under 'sparsification', and with plot_dir
+    one PNG per metric, <plot_dir>/<plot_prefix>_<metric>.png ('plots');
+    materials (synthetic data, with uncertainty): the median-normalised uncertainty on the
+    textureless vs textured materials ('materials', `uncertainty.uncertainty_by_material`);
+    multiframe: predict with the previous frame as well (a method with `predict_multi`;
+    frames at a sequence start fall back to the single-frame network, counted under
+    'multiframe'), and two rows that score the cost volume itself on the two-frame images'
+    fully observed pixels: its argmin depth, and the model's depth on the same pixels;
+    moving_objects (synthetic data): errors on moving-object pixels vs the static scene and
+    the rows of frames with / without moving objects ('moving', `moving.evaluate_moving`).
+    """
+    checkpoint: str = ""
+    data_path: str = ""
+    split_file: str = ""
+    gt: str = "velodyne"
+    gt_file: str = ""
+    scaling: str = "median"
+    pred_depth_scale_factor: float = 1.0
+    post_process: bool = False
+    num_test_samples: int = 0
+    ext_disp: str = ""
+    ext_disp_indices: str = ""
+    save_pred_disps: str = ""
+    baselines: bool = False
+    train_split_file: str = ""
+    uncertainty: bool = False
+    plot_dir: str = ""
+    plot_prefix: str = "sparsification"
+    materials: bool = False
+    multiframe: bool = False
+    moving_objects: bool = False
+    batch_size: int = 4
+    img_ext: str = ""
+    num_threads: int = 2
+    progress: bool = True
 
 
-def supports_post_process(method) -> bool:
-    """Flip post-processing needs a prediction from the image alone (a method that reads
-    K or superpixels from the batch would need them mirrored too)."""
-    return type(method).predict_batch is methods.Method.predict_batch
-
-
-def predict_split(method, variables, cfg: Config, data_path: str, split_file: str,
-                  batch_size: int = 4, img_ext: str = "", progress: bool = True,
-                  post_process: bool = False, num_threads: int = 2):
-    """Scaled disparity (H, W) at the training resolution for every line of a split;
-    post_process: Monodepth2's flip-and-average (`post_process_disparity`)."""
-    from tqdm.auto import tqdm
-
-    if post_process and not supports_post_process(method):
-        raise ValueError(f"--post_process: not available for --method={cfg.loss.method} (its "
-                         "prediction reads more of the batch than the image)")
-    ds = KITTIRawDataset(data_path, split_file=split_file, height=cfg.data.height,
-                         width=cfg.data.width, frame_ids=(0,), img_ext=img_ext or None,
-                         is_train=False, **method.loader_options())
-    loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False,
-                         num_threads=num_threads)
-    disps = []
-    for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="predict",
-                      unit="batch"):
-        if post_process:
-            images = np.asarray(batch.images[:, 0])
-            both = method.predict(variables, np.concatenate([images, images[:, :, ::-1]]))
-            d = both["disp"][..., 0]
-            n = len(images)
-            disps.extend(post_process_disparity(d[:n], d[n:, :, ::-1]).astype(np.float32))
-        else:
-            disps.extend(method.predict_batch(variables, batch)["disp"][..., 0])
-    return disps
-
+# ----------------------------------------------------------------------------- files
 
 def load_disparities(path: str) -> np.ndarray:
     """Disparities saved by Monodepth2's evaluate_depth.py --save_pred_disps (or by
@@ -143,6 +110,21 @@ def load_disparities(path: str) -> np.ndarray:
     if not np.all(np.isfinite(disps)):
         raise ValueError(f"--ext_disp_to_eval={path}: holds NaN or Inf disparities")
     return disps.astype(np.float32)
+
+
+def external_disparities(path: str, indices: str = ""):
+    """(maps, description) of `load_disparities(path)`, the maps selected by the index file
+    `indices` when given (Monodepth2's eigen_to_benchmark_ids.npy)."""
+    ext = load_disparities(path)
+    desc = f"disparities {os.path.abspath(path)} {tuple(ext.shape)}"
+    if indices:
+        ids = np.load(indices, allow_pickle=False)
+        if ids.ndim != 1 or ids.dtype.kind not in "iu" or (len(ids) and (
+                ids.min() < 0 or ids.max() >= len(ext))):
+            raise ValueError(f"{indices}: expected indices into the {len(ext)} maps of {path}")
+        ext = ext[ids]
+        desc += f", maps {os.path.basename(indices)} ({len(ext)})"
+    return ext, desc
 
 
 def save_disparities(path: str, disps) -> str:
@@ -164,13 +146,6 @@ def write_benchmark_predictions(disps, out_dir: str) -> List[str]:
         paths.append(os.path.join(out_dir, f"{i:010d}.png"))
         cv2.imwrite(paths[-1], np.uint16(depth * 256))
     return paths
-
-
-def resize_disparity_to_depth(disp: np.ndarray, shape) -> np.ndarray:
-    """Resize a disparity map to the GT size (bilinear) and invert it (Monodepth2's order)."""
-    h, w = shape
-    d = cv2.resize(np.asarray(disp, np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-    return 1.0 / np.maximum(d, 1e-8)
 
 
 def ground_truth(data_path: str, split_file: str, gt: str = "velodyne",
@@ -202,252 +177,231 @@ def mean_depth_map(data_path: str, split_file: str, shape, max_lines: int = 400)
     return out.astype(np.float32)
 
 
-def evaluate_predictions(gts, pred_depths, crop: Optional[str], scaling: str) -> Dict:
-    return metrics.evaluate_depth(gts, pred_depths, crop=crop, min_depth=1e-3, max_depth=80.0,
-                                  scaling=scaling)
+# ----------------------------------------------------------------------------- builders
+
+def depth_rows(gts, sources: Dict[str, Optional[list]], crop: Optional[str], scalings):
+    """'<source> (<scaling> scaling)' -> metrics, per scaling for every source with depths
+    (sources: name -> depths at the GT size, or None)."""
+    rows = {}
+    for s in scalings:
+        for name, preds in sources.items():
+            if preds is not None:
+                rows[f"{name} ({s} scaling)"] = evaluate_predictions(gts, preds, crop, s)
+    return rows
 
 
-def format_table(rows: Dict[str, Dict], title: str = "") -> str:
-    """Rows name -> metrics dict as a fixed-width table (lower is better, except a1..a3), plus
-    the mean and relative spread of the per-image scale ratio median(gt) / median(pred),
-    measured before any scaling (about 1 for a metric model), where the rows have it."""
-    ratio = any("scale_ratio_mean" in r for r in rows.values())
-    width = max([28] + [len(name) + 1 for name in rows])
-    head = " " * width + "".join(f"{m:>10s}" for m in METRIC_NAMES)
-    head += f"{'sr_mean':>10s}{'sr_std':>10s}" if ratio else ""
-    lines = [title, head] if title else [head]
-    for name, res in rows.items():
-        line = f"{name:{width}s}" + "".join(f"{res[m]:10.4f}" for m in METRIC_NAMES)
-        if ratio:
-            line += "".join(f"{res[k]:10.4f}" if k in res else f"{'-':>10s}"
-                            for k in ("scale_ratio_mean", "scale_ratio_std"))
-        lines.append(line)
-    if ratio:
-        lines.append("sr_mean, sr_std: per-image ratio median(gt) / median(pred) before scaling; "
-                     "mean over images, std / median")
-    return "\n".join(lines)
+def uncertainty_columns(gts, preds, uncertainties, crop, scalings, method_name: str):
+    """(columns, curves): per scaling the AUSE / AURG columns of the model row
+    'model (<scaling> scaling)', and the sparsification curves under
+    '<method_name> (<scaling> scaling)' (`uncertainty.sparsification_metrics`)."""
+    columns, curves = {}, {}
+    for s in scalings:
+        curves[f"{method_name} ({s} scaling)"] = sp = evu.sparsification_metrics(
+            gts, preds, uncertainties, crop, s)
+        columns[f"model ({s} scaling)"] = evu.uncertainty_columns(sp)
+    return columns, curves
 
 
-def evaluate_checkpoint(checkpoint: str, data_path: str, split_file: str, *, gt="velodyne",
-                        gt_file="", scaling="median", baselines=False, train_split_file="",
-                        batch_size=4, img_ext="", progress=True, uncertainty=False,
-                        plot_dir="", plot_prefix="sparsification", num_test_samples=0,
-                        materials=False, multiframe=False, moving_objects=False,
-                        post_process=False, pred_depth_scale_factor=1.0, ext_disp="",
-                        ext_disp_indices="", save_pred_disps="", num_threads=2) -> Dict:
-    """Evaluates a checkpoint on a split; returns {'rows': {name: metrics}, 'table': str}.
+def baseline_rows(gts, crop: Optional[str], data_path: str, train_split_file: str = ""):
+    """The trivial predictors, median-scaled: a constant depth, and with a training split
+    its mean dense depth map (`mean_depth_map`, one per GT size)."""
+    rows = {"constant depth (median)": evaluate_predictions(
+        gts, [np.full(g.shape, 10.0, np.float32) for g in gts], crop, "median")}
+    if train_split_file:
+        mean_maps = {}
+        preds_mean = []
+        for g in gts:
+            if g.shape not in mean_maps:
+                mean_maps[g.shape] = mean_depth_map(data_path, train_split_file, g.shape)
+            preds_mean.append(mean_maps[g.shape])
+        rows["mean training depth (median)"] = evaluate_predictions(gts, preds_mean, crop,
+                                                                    "median")
+    return rows
 
-    checkpoint: a jaxdepth run / checkpoint folder or a Monodepth2 weights folder
-    (`load_model`); may be "" with ext_disp;
-    uncertainty: also AUSE / AURG (abs_rel, rmse, a1) of the method's 'uncertainty' map in
-    each model row and the table, the averaged curves under 'sparsification', and with
-    plot_dir one PNG per metric, <plot_dir>/<plot_prefix>_<metric>.png ('plots');
-    materials (synthetic data, with uncertainty): the median-normalised uncertainty on the
-    textureless vs textured materials ('materials', `uncertainty_by_material`);
-    num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN);
-    multiframe: predict with the previous frame as well (multi-frame methods; frames at a
-    sequence start fall back to the single-frame network, counted under 'multiframe'); two
-    more rows score the cost volume itself on the two-frame images' fully observed pixels:
-    its argmin depth, and the model's depth on the same pixels;
-    moving_objects (synthetic data): errors on moving-object pixels vs the static scene and
-    the rows of frames with / without moving objects ('moving', `evaluate_moving`);
-    post_process: Monodepth2's flip-and-average of the model's disparity;
-    pred_depth_scale_factor: depths are multiplied by it before any median scaling (5.4 for
-    Monodepth2's stereo models);
-    ext_disp: an (N, H, W) .npy of disparities (Monodepth2's --ext_disp_to_eval layout)
-    evaluated by the same protocol, as 'ext_disp (<scaling> scaling)' rows beside the model's
-    (or alone without a checkpoint); ext_disp_indices: a .npy of indices selecting its maps
-    (Monodepth2's eigen_to_benchmark_ids.npy);
-    save_pred_disps: write the model's (N, H, W) disparities at its resolution there
-    (Monodepth2's disps_<split>_split.npy), or the external ones without a model.
-    """
-    if materials and not uncertainty:
+
+def table_title(described: List[str], req: DepthEvaluation, num_images: int, crop) -> str:
+    """The table's head: what was evaluated, on which split and ground truth, by which
+    protocol."""
+    protocol = []
+    if req.post_process:
+        protocol.append("model flip post-processed")
+    factor = float(req.pred_depth_scale_factor)
+    if factor != 1.0:
+        protocol.append(f"depth x {factor:g}")
+    head = "\n".join(f"evaluated: {d}" for d in described) + "\n"
+    return head + (f"{os.path.basename(req.split_file)}: {num_images} images, {req.gt} ground "
+                   f"truth{' ' + os.path.abspath(req.gt_file) if req.gt_file else ''}"
+                   f"{', Garg crop' if crop else ''}, depth cap 80 m"
+                   f"{''.join(', ' + p for p in protocol)}")
+
+
+# ----------------------------------------------------------------------------- entry points
+
+def _check_request(req: DepthEvaluation) -> None:
+    """The combinations that cannot be evaluated, before anything is read."""
+    if req.materials and not req.uncertainty:
         raise ValueError("--materials compares uncertainties: give --uncertainty too")
-    if not checkpoint and not ext_disp:
+    if not req.checkpoint and not req.ext_disp:
         raise ValueError("give a model (--checkpoint / --load_weights_folder) or "
                          "--ext_disp_to_eval FILE.npy")
-    if not checkpoint and (uncertainty or multiframe or moving_objects or post_process):
+    if not req.checkpoint and (req.uncertainty or req.multiframe or req.moving_objects
+                               or req.post_process):
         raise ValueError("--uncertainty, --multiframe, --moving_objects and --post_process "
                          "need a model (--checkpoint / --load_weights_folder)")
-    if ext_disp_indices and not ext_disp:
+    if req.ext_disp_indices and not req.ext_disp:
         raise ValueError("--eval_eigen_to_benchmark selects maps of --ext_disp_to_eval: give "
                          "the file (a model is evaluated on --eval_split eigen_benchmark "
                          "directly)")
+
+
+def _check_method(req: DepthEvaluation, cfg: Config, method) -> None:
+    """The requests the loaded method cannot serve."""
+    if req.multiframe and (req.uncertainty or not hasattr(method, "predict_multi")):
+        raise ConfigError(f"--multiframe: needs a multi-frame checkpoint ({cfg.loss.method} "
+                          "is single-frame) and no --uncertainty")
+    if req.post_process and (req.uncertainty or req.multiframe
+                             or not supports_post_process(method)):
+        raise ValueError(f"--post_process: flips the single-image prediction; not with "
+                         f"--uncertainty / --multiframe, nor for --method={cfg.loss.method}")
+
+
+def _predict(req: DepthEvaluation, cfg: Config, method, variables):
+    """(disparities, maps, multi-frame record) of the model on the split: the multi-frame
+    path, the maps with the uncertainty (and materials), or the disparities alone."""
+    args = (method, variables, cfg, req.data_path, req.split_file)
+    if req.multiframe:
+        disps, info = mfe.predict_split_multiframe(*args, req.batch_size, req.img_ext,
+                                                   req.progress)
+        return disps, {}, info
+    if req.uncertainty:
+        maps = predict_maps(*args, required=("disp", "uncertainty"), batch_size=req.batch_size,
+                            img_ext=req.img_ext, progress=req.progress,
+                            num_threads=req.num_threads, load_material=req.materials,
+                            load_depth_gt="improved" if req.materials else False)
+        return maps["disp"], maps, {}
+    disps = predict_split(*args, req.batch_size, req.img_ext, req.progress,
+                          post_process=req.post_process, num_threads=req.num_threads)
+    return disps, {}, {}
+
+
+def _check_counts(req: DepthEvaluation, gts, disps, ext) -> None:
+    """One map per ground-truth map, from the model and from the disparity file."""
+    for what, maps, where in (("predictions", disps, req.gt_file or req.split_file),
+                              ("external disparities", ext, req.ext_disp)):
+        if maps is not None and len(maps) != len(gts):
+            hint = (" (eigen-split disparities for eigen_benchmark: --eval_eigen_to_benchmark)"
+                    if what.startswith("external") and len(maps) == 697 and len(gts) == 652
+                    else "")
+            raise ValueError(f"{where}: {len(maps)} {what} but {len(gts)} ground-truth maps "
+                             f"({req.gt_file or req.split_file}){hint}")
+
+
+def _depths(disps, gts, factor: float):
+    """The disparities as depths at the GT sizes, times `factor` (None for None)."""
+    if disps is None:
+        return None
+    return [float(factor) * resize_disparity_to_depth(d, g.shape) for d, g in zip(disps, gts)]
+
+
+def evaluate_checkpoint(req: DepthEvaluation) -> Dict:
+    """Evaluates a model and / or saved disparities on a split (`DepthEvaluation`).
+
+    Returns {'rows': {name: metrics}, 'table': str, 'scale_ratio', 'num_images',
+    'sparsification', 'plots', 'materials', 'multiframe', 'moving'} (the last five empty
+    when their section was not asked for)."""
+    _check_request(req)
     ext = None
-    if ext_disp:
-        ext = load_disparities(ext_disp)
-        ext_desc = f"disparities {os.path.abspath(ext_disp)} {tuple(ext.shape)}"
-        if ext_disp_indices:
-            ids = np.load(ext_disp_indices, allow_pickle=False)
-            if ids.ndim != 1 or ids.dtype.kind not in "iu" or (len(ids) and (
-                    ids.min() < 0 or ids.max() >= len(ext))):
-                raise ValueError(f"{ext_disp_indices}: expected indices into the {len(ext)} "
-                                 f"maps of {ext_disp}")
-            ext = ext[ids]
-            ext_desc += f", maps {os.path.basename(ext_disp_indices)} ({len(ext)})"
-    described = []
-    if checkpoint:
-        cfg, method, variables, desc = load_model(checkpoint)
+    if req.ext_disp:
+        ext, ext_desc = external_disparities(req.ext_disp, req.ext_disp_indices)
+    described, disps, maps, mf_info = [], None, {}, {}
+    if req.checkpoint:
+        cfg, method, variables, desc = load_model(req.checkpoint)
         described.append(desc)
-        if num_test_samples:
-            cfg = replace(cfg, vdn=dict(num_test_samples=num_test_samples))
+        if req.num_test_samples:
+            cfg = replace(cfg, vdn=dict(num_test_samples=req.num_test_samples))
             method = methods.get(cfg)
     if ext is not None:
         described.append(ext_desc)
-    if multiframe and (uncertainty or not getattr(method, "multiframe", False)):
-        raise ValueError(f"--multiframe: needs a multi-frame checkpoint ({cfg.loss.method} is "
-                         "single-frame) and no --uncertainty")
-    if post_process and (uncertainty or multiframe or not supports_post_process(method)):
-        raise ValueError(f"--post_process: flips the single-image prediction; not with "
-                         f"--uncertainty / --multiframe, nor for --method={cfg.loss.method}")
-    gts = ground_truth(data_path, split_file, gt, gt_file)
-    mf_info, disps = {}, None
-    if not checkpoint:                 # --ext_disp_to_eval alone: nothing to predict
-        disps = None
-    elif multiframe:
-        disps, mf_info = method.predict_split_multiframe(variables, cfg, data_path, split_file,
-                                                         batch_size, img_ext, progress)
-    elif uncertainty:
-        from jaxdepth.evaluation import uncertainty as evu
+    if req.checkpoint:
+        _check_method(req, cfg, method)
+    gts = ground_truth(req.data_path, req.split_file, req.gt, req.gt_file)
+    if req.checkpoint:
+        disps, maps, mf_info = _predict(req, cfg, method, variables)
+    _check_counts(req, gts, disps, ext)
+    if req.save_pred_disps:
+        save_disparities(req.save_pred_disps, disps if disps is not None else ext)
 
-        maps = evu.predict_maps(method, variables, cfg, data_path, split_file,
-                                ("disp", "uncertainty"), batch_size, img_ext, progress,
-                                load_material=materials,
-                                load_depth_gt="improved" if materials else False)
-        disps = maps["disp"]
+    crop = "garg" if req.gt == "velodyne" else None
+    preds, ext_preds = (_depths(d, gts, req.pred_depth_scale_factor) for d in (disps, ext))
+    scalings = ("median", "none") if req.scaling == "both" else (req.scaling,)
+    rows = depth_rows(gts, {"model": preds, "ext_disp": ext_preds}, crop, scalings)
+    spars = {}
+    if req.uncertainty:
         uncs = [evu.resize_map(u, g.shape) for u, g in zip(maps["uncertainty"], gts)]
-    else:
-        disps = predict_split(method, variables, cfg, data_path, split_file, batch_size,
-                              img_ext, progress, post_process=post_process,
-                              num_threads=num_threads)
-    for what, maps_, where in (("predictions", disps, gt_file or split_file),
-                               ("external disparities", ext, ext_disp)):
-        if maps_ is not None and len(maps_) != len(gts):
-            hint = (" (eigen-split disparities for eigen_benchmark: --eval_eigen_to_benchmark)"
-                    if what.startswith("external") and len(maps_) == 697 and len(gts) == 652
-                    else "")
-            raise ValueError(f"{where}: {len(maps_)} {what} but {len(gts)} ground-truth maps "
-                             f"({gt_file or split_file}){hint}")
-    if save_pred_disps:
-        save_disparities(save_pred_disps, disps if disps is not None else ext)
-    crop = "garg" if gt == "velodyne" else None
-    factor = float(pred_depth_scale_factor)
-    if disps is not None:
-        preds = [factor * resize_disparity_to_depth(d, g.shape) for d, g in zip(disps, gts)]
-    ext_preds = None if ext is None else [factor * resize_disparity_to_depth(d, g.shape)
-                                          for d, g in zip(ext, gts)]
-    scalings = ("median", "none") if scaling == "both" else (scaling,)
-    rows, spars = {}, {}
-    for s in scalings:
-        if disps is not None:
-            rows[f"model ({s} scaling)"] = evaluate_predictions(gts, preds, crop, s)
-        if uncertainty:
-            spars[f"{cfg.loss.method} ({s} scaling)"] = sp = evu.sparsification_metrics(
-                gts, preds, uncs, crop, s)
-            rows[f"model ({s} scaling)"].update(evu.uncertainty_columns(sp))
-        if ext_preds is not None:
-            rows[f"ext_disp ({s} scaling)"] = evaluate_predictions(gts, ext_preds, crop, s)
-    if baselines:
-        rows["constant depth (median)"] = evaluate_predictions(
-            gts, [np.full(g.shape, 10.0, np.float32) for g in gts], crop, "median")
-        if train_split_file:
-            mean_maps = {}
-            preds_mean = []
-            for g in gts:
-                if g.shape not in mean_maps:
-                    mean_maps[g.shape] = mean_depth_map(data_path, train_split_file, g.shape)
-                preds_mean.append(mean_maps[g.shape])
-            rows["mean training depth (median)"] = evaluate_predictions(gts, preds_mean, crop,
-                                                                        "median")
-    protocol = []
-    if post_process:
-        protocol.append("model flip post-processed")
-    if factor != 1.0:
-        protocol.append(f"depth x {factor:g}")
-    title = "\n".join(f"evaluated: {d}" for d in described) + "\n"
-    title += (f"{os.path.basename(split_file)}: {len(gts)} images, {gt} ground truth"
-              f"{' ' + os.path.abspath(gt_file) if gt_file else ''}"
-              f"{', Garg crop' if crop else ''}, depth cap 80 m"
-              f"{''.join(', ' + p for p in protocol)}")
+        columns, spars = uncertainty_columns(gts, preds, uncs, crop, scalings, cfg.loss.method)
+        for name, cols in columns.items():
+            rows[name].update(cols)
+    if req.baselines:
+        rows.update(baseline_rows(gts, crop, req.data_path, req.train_split_file))
     if mf_info:
-        from jaxdepth.evaluation import multiframe as mfe
+        cv_rows, mf_info = mfe.cost_volume_rows(gts, preds, mf_info, crop, scalings[0])
+        rows.update(cv_rows)
 
-        idx, masked, argmins, frac = mfe.cost_volume_ground_truth(gts, mf_info.pop("cost_volume"))
-        if idx:
-            s = scalings[0]
-            rows[f"cost-volume argmin, observed pixels ({s})"] = evaluate_predictions(
-                masked, argmins, crop, s)
-            rows[f"model, same pixels ({s})"] = evaluate_predictions(
-                masked, [preds[i] for i in idx], crop, s)
-            mf_info["observed_fraction"] = frac
-    table = format_table(rows, title)
+    sections = [format_table(rows, table_title(described, req, len(gts), crop))]
     if mf_info:
-        table += "\n" + mfe.describe(mf_info)
+        sections.append(mfe.describe(mf_info))
     plots = []
-    if uncertainty:
-        table += "\n" + evu.format_uncertainty_table(rows)
-        if plot_dir:
-            plots = evu.write_sparsification_plots(spars, plot_dir, plot_prefix)
+    if req.uncertainty:
+        sections.append(evu.format_uncertainty_table(rows))
+        if req.plot_dir:
+            plots = evu.write_sparsification_plots(spars, req.plot_dir, req.plot_prefix)
     moving = {}
-    if moving_objects:
-        from jaxdepth.evaluation import moving as evm
-
-        mats, dense = evm.load_materials(data_path, split_file, cfg.data.height,
-                                         cfg.data.width, img_ext)
-        pixel_split = evm.moving_pixel_errors(disps, mats, dense)
-        frame_rows = {}
-        for name, sel in zip(("frames with moving objects", "frames without"),
-                             evm.frames_with_moving_objects(mats, dense)):
-            idx = np.flatnonzero(sel)
-            frame_rows[f"{name} ({scalings[0]})"] = evaluate_predictions(
-                [gts[i] for i in idx], [preds[i] for i in idx], crop,
-                scalings[0]) if len(idx) else {}
-        moving = {"pixels": pixel_split, "frames": frame_rows}
-        table += "\n" + evm.format_moving_table(pixel_split, frame_rows)
-    by_material = evu.uncertainty_by_material(maps) if uncertainty and materials else {}
+    if req.moving_objects:
+        mats, dense = evm.load_materials(req.data_path, req.split_file,
+                                         (cfg.data.height, cfg.data.width), req.img_ext)
+        moving = evm.evaluate_moving(disps, preds, gts, crop, scalings[0], mats, dense)
+        sections.append(evm.format_moving_table(moving["pixels"], moving["frames"]))
+    by_material = evu.uncertainty_by_material(maps) if req.uncertainty and req.materials else {}
     if by_material:
-        table += "\n" + evu.format_material_table(by_material)
+        sections.append(evu.format_material_table(by_material))
     extra = {k: float(v) for k, v in rows[next(iter(rows))].items()
              if k.startswith("scale_ratio")}
-    return {"rows": rows, "table": table, "scale_ratio": extra, "num_images": len(gts),
-            "sparsification": spars, "plots": plots, "materials": by_material,
-            "multiframe": mf_info, "moving": moving}
+    return {"rows": rows, "table": "\n".join(sections), "scale_ratio": extra,
+            "num_images": len(gts), "sparsification": spars, "plots": plots,
+            "materials": by_material, "multiframe": mf_info, "moving": moving}
 
 
-def benchmark_predictions(checkpoint: str, data_path: str, split_file: str, out_dir: str, *,
-                          ext_disp="", save_pred_disps="", post_process=False, batch_size=4,
-                          img_ext="", num_threads=2, progress=True) -> Dict:
+def benchmark_predictions(req: DepthEvaluation, out_dir: str) -> Dict:
     """Monodepth2's --eval_split benchmark: no ground truth, so the disparities of the model
-    (or of `ext_disp`) are written as KITTI benchmark PNGs into `out_dir`
+    (or of `req.ext_disp`) are written as KITTI benchmark PNGs into `out_dir`
     (`write_benchmark_predictions`) and not scored. Returns {'pngs', 'description'}."""
-    if ext_disp:
-        disps = list(load_disparities(ext_disp))
-        desc = f"disparities {os.path.abspath(ext_disp)}"
-    elif checkpoint:
-        cfg, method, variables, desc = load_model(checkpoint)
-        disps = predict_split(method, variables, cfg, data_path, split_file, batch_size,
-                              img_ext, progress, post_process=post_process,
-                              num_threads=num_threads)
+    if req.ext_disp:
+        disps = list(load_disparities(req.ext_disp))
+        desc = f"disparities {os.path.abspath(req.ext_disp)}"
+    elif req.checkpoint:
+        cfg, method, variables, desc = load_model(req.checkpoint)
+        disps = predict_split(method, variables, cfg, req.data_path, req.split_file,
+                              req.batch_size, req.img_ext, req.progress,
+                              post_process=req.post_process, num_threads=req.num_threads)
     else:
         raise ValueError("give a model (--checkpoint / --load_weights_folder) or "
                          "--ext_disp_to_eval FILE.npy")
-    if save_pred_disps:
-        save_disparities(save_pred_disps, disps)
+    if req.save_pred_disps:
+        save_disparities(req.save_pred_disps, disps)
     return {"pngs": write_benchmark_predictions(disps, out_dir), "description": desc}
 
 
 def evaluate_after_training(cfg: Config) -> Dict:
     """The synthetic demo's final table: model vs constant vs mean-depth-map on the held-out
     test sequences, velodyne ground truth (the real protocol, Garg crop)."""
-    from jaxdepth.training.datasets import split_file
-
     test = os.path.join(cfg.data.data_path, "splits", "test_files.txt")
     if not os.path.isfile(test):
-        test = split_file(cfg, "test")
-    res = evaluate_checkpoint(cfg.run.run_dir, cfg.data.data_path, test, gt="velodyne",
-                              scaling="both", baselines=True,
-                              train_split_file=split_file(cfg, "train"),
-                              img_ext=cfg.data.img_ext, progress=cfg.run.progress)
+        test = training_split_file(cfg, "test")
+    res = evaluate_checkpoint(DepthEvaluation(
+        checkpoint=cfg.run.run_dir, data_path=cfg.data.data_path, split_file=test,
+        gt="velodyne", scaling="both", baselines=True,
+        train_split_file=training_split_file(cfg, "train"), img_ext=cfg.data.img_ext,
+        progress=cfg.run.progress))
     print(res["table"])
     sr = res["scale_ratio"]
     if sr:
@@ -459,4 +413,3 @@ def evaluate_after_training(cfg: Config) -> Dict:
         json.dump({k: {m: float(v) for m, v in r.items()} for k, r in res["rows"].items()}, f,
                   indent=2)
     return res
-

@@ -1,6 +1,6 @@
 """Depth for images on disk: colour-mapped disparity PNGs and metric-up-to-scale `.npy` depth,
 plus the uncertainty of the methods that predict one (VDN: the depth variance and the
-posterior scale)."""
+posterior scale). A multi-frame method (ManyDepth) reads its inputs as consecutive frames."""
 from __future__ import annotations
 
 import collections
@@ -9,11 +9,13 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import cv2
 import numpy as np
+from tqdm.auto import tqdm
 
-from jaxdepth.data import io
 from jaxdepth.config import Config
-from jaxdepth.evaluation.depth import load_checkpoint
-from jaxdepth.training.logging import colormap
+from jaxdepth.data import io
+from jaxdepth.data.calib import normalised_intrinsics
+from jaxdepth.evaluation.model import load_checkpoint
+from jaxdepth.methods.pictures import colormap
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp")
 # What `write_prediction` writes after an image's stem; a folder listing skips these, so a
@@ -97,16 +99,13 @@ def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = T
     writes `<name>_disp.png` (magma colour map) and `<name>_depth.npy` (float32 metres up to
     the model's scale), and for a method with uncertainty its maps (`write_prediction`), one
     distinct <name> per input (`output_stems`). Says (through `log`, default tqdm.write)
-    once per input size what it resizes to. Returns the written paths. A multi-frame checkpoint (ManyDepth) reads
-    `paths` as consecutive frames: each uses the one before it (`infer_sequence`)."""
-    from tqdm.auto import tqdm
-
+    once per input size what it resizes to. Returns the written paths. A multi-frame checkpoint
+    (ManyDepth) reads `paths` as consecutive frames: each uses the one before it
+    (`infer_sequence`)."""
     stems = output_stems(paths)
     check_inputs_and_outputs(paths, stems, output_dir)
     cfg, method, variables = load_checkpoint(checkpoint)
-    if getattr(method, "multiframe", False):
-        from jaxdepth.evaluation.multiframe import infer_sequence
-
+    if hasattr(method, "predict_multi"):
         return infer_sequence(paths, method, variables, cfg, output_dir, progress=progress,
                               stems=stems)
     os.makedirs(output_dir, exist_ok=True)
@@ -117,11 +116,48 @@ def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = T
         rgb = io.read_rgb(path)
         h0, w0 = rgb.shape[:2]
         say_resize((h0, w0), cfg, sizes, log or tqdm.write)
-        x = cv2.resize(rgb, (cfg.data.width, cfg.data.height), interpolation=cv2.INTER_AREA)
-        pred = method.predict(variables, (x.astype(np.float32) / 255.0)[None])
+        pred = method.predict(variables, _network_input(rgb, cfg.data.width, cfg.data.height))
         extras = {names[k]: pred[k] for k in names if k in pred}
         written += write_prediction(path, pred["disp"], (h0, w0), output_dir, stem=stem,
                                     extras=extras)
+    return written
+
+
+def _network_input(rgb, width: int, height: int) -> np.ndarray:
+    """(1, height, width, 3) float32 in [0, 1]: an image resized as the training loader does
+    (INTER_AREA)."""
+    x = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    return (x.astype(np.float32) / 255.0)[None]
+
+
+def infer_sequence(paths: List[str], method, variables, cfg: Config, output_dir: str,
+                   intrinsics=None, progress: bool = True, stems=None) -> List[str]:
+    """Depth for consecutive frames (a video folder, or a (previous, target) pair) with a
+    multi-frame method (`predict_multi`): frame i uses frame i - 1 as its lookup; the first
+    frame gets the single-frame teacher.
+
+    intrinsics: normalised (fx, fy, cx, cy) as Monodepth2's KITTI K (the default), i.e.
+    multiplied by the image width / height. Writes `<name>_disp.png` and `<name>_depth.npy`
+    per frame at its own size, as `infer` (named by `stems`, one per path, when given).
+    Returns the written paths.
+    """
+    w, h = cfg.data.width, cfg.data.height
+    fx, fy, cx, cy = intrinsics or (0.58, 1.92, 0.5, 0.5)
+    K = normalised_intrinsics(w, h, fx, fy, cx, cy).astype(np.float32)[None]
+    os.makedirs(output_dir, exist_ok=True)
+    written, prev, sizes = [], None, set()
+    for i, path in enumerate(tqdm(paths, disable=not progress, desc="infer", unit="frame")):
+        rgb = io.read_rgb(path)
+        h0, w0 = rgb.shape[:2]
+        say_resize((h0, w0), cfg, sizes, tqdm.write)
+        x = _network_input(rgb, w, h)
+        if prev is None:
+            disp = method.predict(variables, x)["disp"]
+        else:
+            disp = method.predict_multi(variables, x, prev, K)["disp"]
+        prev = x
+        written += write_prediction(path, disp, (h0, w0), output_dir,
+                                    stem=stems[i] if stems else None)
     return written
 
 

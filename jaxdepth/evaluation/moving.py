@@ -13,28 +13,25 @@ own material, ``car_moving``. Two splits of the test images are reported:
 """
 from __future__ import annotations
 
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
 from jaxdepth import metrics
-from jaxdepth.data.kitti import KITTIRawDataset
-from jaxdepth.data.loader import BatchLoader
 from jaxdepth.data.synthetic.driving import MATERIAL_IDS
-from jaxdepth.evaluation.depth import resize_disparity_to_depth
+from jaxdepth.evaluation.loader import eval_loader
+from jaxdepth.evaluation.protocol import evaluate_predictions, resize_disparity_to_depth
 
 MOVING_MATERIALS = ("car_moving",)
 
 
-def load_materials(data_path: str, split_file: str, height: int, width: int,
-                   img_ext: str = "", batch_size: int = 8):
-    """(materials, dense depth) lists of (height, width) maps for every line of a split, as
-    the loader gives them (nearest-neighbour resized). Raises a clear error for data without
-    material maps (real KITTI)."""
-    ds = KITTIRawDataset(data_path, split_file=split_file, height=height, width=width,
-                         frame_ids=(0,), img_ext=img_ext or None, is_train=False,
+def load_materials(data_path: str, split_file: str, size: Tuple[int, int], img_ext: str = "",
+                   batch_size: int = 8):
+    """(materials, dense depth) lists of size = (height, width) maps for every line of a
+    split, as the loader gives them (nearest-neighbour resized). Raises a clear error for data
+    without material maps (real KITTI)."""
+    loader = eval_loader(data_path, size, split_file, img_ext=img_ext, batch_size=batch_size,
                          load_material=True, load_depth_gt="improved")
-    loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
     mats, gts = [], []
     for batch in loader.epoch(0):
         mats.extend(np.asarray(batch.material))
@@ -89,6 +86,22 @@ def frames_with_moving_objects(materials: Sequence[np.ndarray], dense_gts: Seque
         has.append(frac >= min_fraction)
         none.append(frac == 0.0)
     return np.array(has), np.array(none)
+
+
+def evaluate_moving(disps: Sequence[np.ndarray], pred_depths: Sequence[np.ndarray],
+                    gts: Sequence[np.ndarray], crop: Optional[str], scaling: str,
+                    materials: Sequence[np.ndarray], dense_gts: Sequence[np.ndarray]) -> Dict:
+    """Both splits of the module docstring: {'pixels': `moving_pixel_errors` of the
+    disparities, 'frames': {'<group> (<scaling>)': the caller's protocol (`gts`, `crop`,
+    `scaling`) on the depths of the frames with / without moving objects ({} for none)}}."""
+    frames = {}
+    for name, sel in zip(("frames with moving objects", "frames without"),
+                         frames_with_moving_objects(materials, dense_gts)):
+        idx = np.flatnonzero(sel)
+        frames[f"{name} ({scaling})"] = evaluate_predictions(
+            [gts[i] for i in idx], [pred_depths[i] for i in idx], crop,
+            scaling) if len(idx) else {}
+    return {"pixels": moving_pixel_errors(disps, materials, dense_gts), "frames": frames}
 
 
 def format_moving_table(pixel_split: Dict[str, dict], frame_rows: Dict[str, dict]) -> str:

@@ -1,5 +1,5 @@
-"""Pose evaluation (Monodepth2's evaluate_pose.py): ATE over 5-frame snippets with the reference's scale
-alignment, and the absolute scale of models trained with velocity or GPS.
+"""Pose evaluation (Monodepth2's evaluate_pose.py): ATE over 5-frame snippets with the
+reference's scale alignment, and the absolute scale of models trained with velocity or GPS.
 
 Protocol. Every consecutive pair [I_t, I_t+1] goes through the pose network in temporal order,
 without inversion, giving T_t (4, 4): frame-t camera -> frame-(t+1) camera; the ground truth is
@@ -23,7 +23,15 @@ import json
 import os
 from typing import Dict, List, Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
+
+from jaxdepth import geometry
+from jaxdepth.data.splits import splits_dir
+from jaxdepth.evaluation.loader import eval_dataset, ordered_batches
+from jaxdepth.evaluation.model import load_checkpoint
 
 TRACK_LENGTH = 5
 # Pairs whose true motion is below this (metres) are left out of the translation ratio: a
@@ -106,17 +114,13 @@ def _pair_dataset(data_path: str, split_file: str, height: int, width: int, img_
                   odometry: bool):
     """A dataset of [I_t, I_t+1] with GT poses for the split's lines whose next frame exists,
     sorted by (drive, camera, frame)."""
-    from jaxdepth.data.kitti import KITTIOdometryDataset, KITTIRawDataset
-
-    cls = KITTIOdometryDataset if odometry else KITTIRawDataset
-    opts = dict(height=height, width=width, frame_ids=(0, 1), img_ext=img_ext or None,
-                is_train=False)
-    probe = cls(data_path, split_file=split_file, check_files=False, **opts)
+    opts = dict(frame_ids=(0, 1), img_ext=img_ext, odometry=odometry)
+    probe = eval_dataset(data_path, (height, width), split_file, check_files=False, **opts)
     lines = sorted((ln for ln in probe.lines if os.path.isfile(probe.image_path(ln, 1))),
                    key=lambda ln: (ln.folder, ln.side, ln.frame_index))
     if not lines:
         raise ValueError(f"{split_file}: no line has its next frame under {data_path}")
-    return cls(data_path, split_lines=lines, load_poses=True, **opts)
+    return eval_dataset(data_path, (height, width), split_lines=lines, load_poses=True, **opts)
 
 
 def tracks(lines) -> List[tuple]:
@@ -138,11 +142,6 @@ def tracks(lines) -> List[tuple]:
 def make_pose_fn(method):
     """Jitted (variables, images (B, 2, H, W, 3)) -> (B, 4, 4) frame 0 -> frame 1 transform
     from the method's pose network (`model.pose`, the pair in temporal order, no inversion)."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxdepth import geometry
-
     def pose(variables, images):
         pair = jnp.concatenate([images[:, 0], images[:, 1]], axis=-1)
         a, t = method.model.apply(variables, pair, method=lambda m, x: m.pose(x, train=False))
@@ -153,12 +152,8 @@ def make_pose_fn(method):
 
 def predict_pairs(method, variables, dataset, batch_size: int = 8, progress: bool = True):
     """-> (pred (n, 4, 4), gt (n, 4, 4)) for every sample of a `_pair_dataset`."""
-    from tqdm.auto import tqdm
-
-    from jaxdepth.data.loader import BatchLoader
-
     fn = make_pose_fn(method)
-    loader = BatchLoader(dataset, batch_size, shuffle=False, drop_last=False, num_threads=2)
+    loader = ordered_batches(dataset, batch_size)
     preds, gts = [], []
     for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="pose",
                       unit="batch"):
@@ -174,8 +169,7 @@ def predict_pairs(method, variables, dataset, batch_size: int = 8, progress: boo
 # ----------------------------------------------------------------------------- entry point
 
 def odometry_split_file(sequence: int) -> str:
-    from jaxdepth.data.splits import splits_dir
-
+    """The shipped test split of a KITTI odometry sequence (Monodepth2's splits/odom)."""
     return os.path.join(str(splits_dir()), "odom", f"test_files_{int(sequence):02d}.txt")
 
 
@@ -204,8 +198,6 @@ def evaluate_pose_checkpoint(checkpoint: str, data_path: str, *,
     Returns {'rows': {sequence: summary}, 'table': str}; rows gain 'all' (pooled snippets)
     when there are several sequences.
     """
-    from jaxdepth.evaluation.depth import load_checkpoint
-
     cfg, method, variables = load_checkpoint(checkpoint)
     jobs = ([(split_file, False)] if split_file
             else [(odometry_split_file(s), True) for s in sequences])

@@ -26,11 +26,18 @@ import os
 from typing import Dict, Optional, Sequence
 
 import numpy as np
+import trimesh
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from tqdm.auto import tqdm
 
 from jaxdepth import metrics
 from jaxdepth.data.augment import resize_image
 from jaxdepth.data.calib import scale_intrinsics
 from jaxdepth.data.scannet import ScanNetScene, depth_to_image_grid
+from jaxdepth.evaluation import uncertainty as evu
+from jaxdepth.evaluation.model import load_checkpoint
+from jaxdepth.recon import metrics as mesh_metrics, tsdf
 
 DEFAULT_KEEP = (100, 90, 80, 70, 60, 50, 40, 30)
 COLUMNS = ("row", "keep_percent", "threshold", "fraction_kept", "rmse_2d", "abs_rel_2d",
@@ -47,10 +54,9 @@ def _run_dir(path: str) -> Optional[str]:
     return None
 
 
-def load_model(checkpoint: str):
-    """(config, method, variables); FileNotFoundError naming --checkpoint otherwise."""
-    from jaxdepth.evaluation.depth import load_checkpoint
-
+def _load_model(checkpoint: str):
+    """`model.load_checkpoint`, every failure to read a model there a FileNotFoundError
+    naming --checkpoint (a missing folder, or one that holds no checkpoint)."""
     if not os.path.exists(checkpoint):
         raise FileNotFoundError(f"--checkpoint={checkpoint}: no such run directory or "
                                 "checkpoint folder")
@@ -65,8 +71,6 @@ def load_model(checkpoint: str):
 
 def load_scene(scene_dir: str):
     """(ScanNetScene, GT trimesh); FileNotFoundError naming the missing folder or mesh."""
-    import trimesh
-
     if not os.path.isdir(scene_dir):
         raise FileNotFoundError(f"--scene={scene_dir}: no such scene folder")
     scene = ScanNetScene(scene_dir)
@@ -79,6 +83,8 @@ def load_scene(scene_dir: str):
 
 
 def choose_scaling(scaling: str, cfg) -> str:
+    """'auto' resolved for the checkpoint: median for pose-network runs, none for GT-pose
+    ones (metric)."""
     if scaling not in ("auto", "median", "none"):
         raise ValueError(f"--scaling={scaling}: auto, median or none")
     if scaling == "auto":
@@ -95,8 +101,6 @@ def predict_scene(method, variables, cfg, scene: ScanNetScene, frame_stride: int
     gt (N, H, W) metres (0 = unknown), ratio (N,) the scale factors applied (1 for 'none'),
     raw_ratio (N,) median(gt) / median(pred) before any scaling, skipped_invalid_pose.
     """
-    from tqdm.auto import tqdm
-
     if frame_stride < 1:
         raise ValueError(f"--frame_stride={frame_stride}: must be >= 1")
     h, w = cfg.data.height, cfg.data.width
@@ -170,12 +174,8 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
     reconstruction.{csv,md,json} and reconstruction_curves.png. Returns a summary dict with
     'rows' (COLUMNS), 'table', 'depth_metrics', 'uncertainty_metrics', 'scaling',
     'precision_monotone' and the written 'files'."""
-    from tqdm.auto import tqdm
-
-    from jaxdepth.recon import metrics as mesh_metrics, tsdf
-
     scene, gt_mesh = load_scene(scene_dir)
-    cfg, method, variables = load_model(checkpoint)
+    cfg, method, variables = _load_model(checkpoint)
     scaling = choose_scaling(scaling, cfg)
     if not output_dir:
         run = _run_dir(checkpoint) or "."
@@ -223,8 +223,6 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
 
 
 def _summarise(cfg, scene, pred, rows, unc, scaling, eps, voxel, trunc, stride, limit):
-    from jaxdepth.evaluation import uncertainty as evu
-
     gts = list(pred["gt"])
     preds = list(pred["depth"])
     depth_rows = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3,
@@ -298,17 +296,15 @@ def _write_outputs(summary, out_dir) -> list:
 
 def plot_curves(rows, path: str, title: str = "") -> str:
     """Precision, recall and 2D RMSE against the fraction of pixels kept (VDN Fig. 4), the
-    fusion of the ground-truth depth as a dashed reference."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    fusion of the ground-truth depth as a dashed reference. Draws on matplotlib's Agg canvas
+    directly, so the global backend is left untouched."""
     sweep = sorted((r for r in rows if r["row"] == "prediction"),
                    key=lambda r: r["fraction_kept"])
     ref = next((r for r in rows if r["row"] == "gt depth"), None)
     x = [r["fraction_kept"] for r in sweep]
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    fig = Figure(figsize=(12, 3.6))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 3)
     for ax, key, label in zip(axes, ("precision", "recall", "rmse_2d"),
                               ("precision", "recall", "2D RMSE (m)")):
         ax.plot(x, [r[key] for r in sweep], "o-", label="prediction")
@@ -322,5 +318,4 @@ def plot_curves(rows, path: str, title: str = "") -> str:
         fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path

@@ -10,14 +10,12 @@ variance by a constant, so the ranking (and every number here) is unchanged by t
 from __future__ import annotations
 
 import os
-from typing import Dict, Sequence
+from typing import Dict
 
 import cv2
 import numpy as np
 
 from jaxdepth import metrics
-from jaxdepth.data.kitti import KITTIRawDataset
-from jaxdepth.data.loader import BatchLoader
 from jaxdepth.sparsification import (METRICS, plot_sparsification, sparsification,
                                      sparsification_average)
 
@@ -25,38 +23,6 @@ from jaxdepth.sparsification import (METRICS, plot_sparsification, sparsificatio
 # deliberately textureless surfaces and a textured surface at similar distances.
 TEXTURELESS = {"facade_blank": 6, "wall_blank": 7}
 TEXTURED = {"facade_textured": 5}
-
-
-def predict_maps(method, variables, cfg, data_path: str, split_file: str,
-                 required: Sequence[str] = ("disp", "uncertainty"), batch_size: int = 4,
-                 img_ext: str = "", progress: bool = True, load_material=False,
-                 load_depth_gt=False) -> Dict[str, list]:
-    """Maps (H, W) at the training resolution for every line of a split: everything
-    `method.predict` returns ('disp', 'depth', 'uncertainty', VDN's 'scale' ...; the names in
-    `required` must be among them), plus 'material' / 'depth_gt' when asked (the ground truth
-    as the loader gives it, nearest-neighbour resized to the training size)."""
-    from tqdm.auto import tqdm
-
-    ds = KITTIRawDataset(data_path, split_file=split_file, height=cfg.data.height,
-                         width=cfg.data.width, frame_ids=(0,), img_ext=img_ext or None,
-                         is_train=False, load_material=load_material,
-                         load_depth_gt=load_depth_gt, **method.loader_options())
-    loader = BatchLoader(ds, batch_size, shuffle=False, drop_last=False, num_threads=2)
-    out: Dict[str, list] = {}
-    for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="predict",
-                      unit="batch"):
-        pred = method.predict_batch(variables, batch)
-        missing = [k for k in required if k not in pred]
-        if missing:
-            raise ValueError(f"--method={cfg.loss.method} predicts no {', '.join(missing)} "
-                             f"(it gives {', '.join(sorted(pred))})")
-        for k, v in pred.items():
-            out.setdefault(k, []).extend(v[..., 0])
-        if load_material:
-            out.setdefault("material", []).extend(batch.material)
-        if load_depth_gt:
-            out.setdefault("depth_gt", []).extend(batch.depth_gt)
-    return out
 
 
 def resize_map(x: np.ndarray, shape) -> np.ndarray:
@@ -131,7 +97,7 @@ def uncertainty_by_material(maps: Dict[str, list], max_depth=80.0, groups=None,
                             depth_bins=DEPTH_BINS, min_pixels=20) -> Dict[str, dict]:
     """Median-normalised uncertainty per material group, at the training resolution.
 
-    maps: `predict_maps(..., load_material=True, load_depth_gt=True)` output with
+    maps: `predict.predict_maps(..., load_material=True, load_depth_gt=True)` output with
     'uncertainty' (and optionally 'scale'). Per image, each map is divided by its median over
     the pixels with ground truth (0 < depth < max_depth; depth variances of different images
     differ by their squared scale), then pooled per group. Returns

@@ -1,39 +1,32 @@
-"""Training methods, chosen once at set-up by ``--method``: a network, its objective, and how
-to predict, validate and visualise with it. Variants are separate `Method` subclasses
-registered here, never branches inside one loss.
+"""What every training method shares: the `Method` machinery (objective with the metric-scale
+terms, automask warm-up phases, optimiser, prediction, pictures, validation), the optimiser
+itself, and the registry behind ``--method``.
 
-A method module adds itself with ``@register("name")`` on a `Method` subclass and is imported
-by `get` (see `_MODULES`), so adding a method touches one line here.
+Variants are separate `Method` subclasses, each registered under its ``--method`` name and
+chosen once at set-up, never branches inside one loss. Adding a method touches three places:
+a module in jaxdepth/methods/ with a ``@register("name")`` subclass, its import line in
+jaxdepth/methods/__init__.py (importing the package fills the registry), and the name in
+`jaxdepth.config.METHODS` (the flag's values, kept jax-free there).
 """
 from __future__ import annotations
 
-import importlib
 from typing import Dict
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
-from jaxdepth import geometry, metrics, photometric
-from jaxdepth.models.monodepth2_net import Monodepth2Net
-from jaxdepth.objectives import monodepth2 as md2
+from jaxdepth import metrics
+from jaxdepth.config import Config, ConfigError, lr_boundaries, replace
+from jaxdepth.methods.pictures import colormap
 from jaxdepth.objectives import scale as scale_terms
-from jaxdepth.config import Config, ConfigError, replace
-from jaxdepth.training.logging import colormap
 
 _REGISTRY: Dict[str, type] = {}
-# modules that register further methods (imported on demand by `get`)
-_MODULES: Dict[str, str] = {
-    "vdn": "jaxdepth.methods.vdn",
-    "photometric_uncertainty": "jaxdepth.methods.vdn",
-    "discrete": "jaxdepth.methods.vdn",
-    "self_teaching": "jaxdepth.methods.vdn",
-    "planes": "jaxdepth.methods.planes",
-    "manydepth": "jaxdepth.methods.manydepth",
-}
 
 
 def register(name: str):
+    """Class decorator: the `Method` subclass trained by ``--method=name``."""
     def deco(cls):
         _REGISTRY[name] = cls
         cls.name = name
@@ -42,16 +35,28 @@ def register(name: str):
     return deco
 
 
-@register("monodepth2")
-class Method:
-    """Monodepth2 (and the base of the other methods).
+def make_optimizer(cfg: Config, steps_per_epoch: int):
+    """(optax optimiser, learning-rate schedule): Adam with Monodepth2's step decay (see
+    `config.lr_boundaries`)."""
+    schedule = optax.piecewise_constant_schedule(
+        cfg.optim.learning_rate, lr_boundaries(cfg.optim, steps_per_epoch))
+    return optax.adam(schedule), schedule
 
-    Subclasses override `build_model`, `build_objective` and, when their outputs differ,
-    `_predict_fn` (eval-mode outputs as a dict with at least 'disp' and 'depth',
-    optionally 'uncertainty') and `_visualize_fn`.
+
+class Method:
+    """A training method: its network (`build_model`), its objective (`build_objective`),
+    how it predicts (`_predict_fn`: eval-mode outputs as a dict with at least 'disp' and
+    'depth', optionally 'uncertainty') and what it pictures (`_visualize_fn`).
+
+    Subclasses implement those four and override the rest where they differ (optimiser,
+    phases, pretrained weights, loader options, validation depth). To add a method, write a
+    module in jaxdepth/methods/ with a ``@register("name")`` subclass (of
+    `jaxdepth.methods.monodepth2.Monodepth2Method` when it keeps Monodepth2's network
+    layout and pictures), add its import to jaxdepth/methods/__init__.py and its name to
+    `jaxdepth.config.METHODS`.
     """
 
-    name = "monodepth2"
+    name = ""
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
@@ -66,20 +71,25 @@ class Method:
         self._predict = jax.jit(self._predict_fn)
         self._visualize = jax.jit(self._visualize_fn)
 
-    # -- what subclasses change
+    # -- what subclasses implement
     def build_model(self, cfg: Config):
-        m = cfg.model
-        return Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=m.num_layers,
-                             pose_num_layers=m.pose_num_layers, scales=tuple(m.scales),
-                             pose_net=m.pose_source == "net", head_bias=init_depth_bias(cfg))
+        """The Flax network: ``apply(variables, batch, train=...)`` gives the outputs the
+        objective reads."""
+        raise NotImplementedError
 
     def build_objective(self, cfg: Config):
-        return md2.make_objective(cfg)
+        """objective(outputs, batch, key) -> (loss, aux scalars), bound to `cfg` once."""
+        raise NotImplementedError
 
+    def _predict_fn(self, variables, image):
+        raise NotImplementedError
+
+    def _visualize_fn(self, variables, batch):
+        raise NotImplementedError
+
+    # -- shared behaviour, overridden where a method differs
     def make_optimizer(self, cfg: Config, steps_per_epoch: int):
         """(optax optimiser, learning-rate schedule); Adam with the step decay by default."""
-        from jaxdepth.training.step import make_optimizer
-
         return make_optimizer(cfg, steps_per_epoch)
 
     def train_phases(self, steps_per_epoch: int):
@@ -92,25 +102,31 @@ class Method:
         end = self.cfg.loss.automask_warmup_epochs * steps_per_epoch
         return [(0, self.model, self.warmup_objective), (end, self.model, self.objective)]
 
-    def _predict_fn(self, variables, image):
-        cfg = self.cfg
-        sig = self.model.apply(variables, image, train=False, method="predict_depth")[0]
-        disp, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
-        return {"disp": disp, "depth": depth}
+    def phase_labels(self, starts: list[int], steps_per_epoch: int) -> list[str]:
+        """What changes at each train phase's first step (`starts`, as `train_phases`
+        gives them), for the run header and the log; "training" where nothing is said."""
+        return [", ".join(n for n in self._phase_notes(first, steps_per_epoch) if n)
+                or "training" for first in starts]
 
-    def _visualize_fn(self, variables, batch):
-        cfg = self.cfg
-        outputs = self.model.apply(variables, batch, train=False)
-        sig = outputs.disps[0]
-        _, depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
-        T = md2.POSE_SOURCES[cfg.model.pose_source](outputs, batch, cfg.data.frame_ids)
-        reproj = md2.reprojection_errors(batch.images, depth, batch.K, T, cfg.loss.ssim_alpha,
-                                         geometry.SAMPLING[cfg.loss.sampling])
-        ident = md2.identity_errors(batch.images, cfg.loss.ssim_alpha)
-        _, mask = photometric.min_reprojection(reproj, ident if cfg.loss.automask else None)
-        return {"disparity": sig[..., 0], "automask": mask[..., 0]}
+    def _phase_notes(self, first: int, steps_per_epoch: int) -> list[str]:
+        """The notes on the phase that begins at step `first` ("" for a switch that lies
+        behind it)."""
+        if self.warmup_objective is None:
+            return []
+        warm = self.cfg.loss.automask_warmup_epochs * steps_per_epoch
+        return ["automask warm-up, no automask" if first < warm else
+                "automask on" if first == warm else ""]
 
-    # -- shared behaviour
+    def teacher_checkpoint(self, cfg: Config) -> str:
+        """The trained run this method learns from ("" for none): the training loop restores
+        it and passes its (config, variables) to `load_pretrained` as `teacher`."""
+        return ""
+
+    def load_pretrained(self, state, cfg: Config, teacher=None):
+        """The initial train state with pretrained weights put in (--weights_init; `teacher`:
+        the restored `teacher_checkpoint`). By default nothing to put in."""
+        return state
+
     @staticmethod
     def variables(state):
         return {"params": state["params"], "batch_stats": state["batch_stats"]}
@@ -119,16 +135,6 @@ class Method:
         """images (B, H, W, 3) -> dict of numpy (B, H, W, 1) maps: scaled 'disp', 'depth'
         (and 'uncertainty' for uncertainty methods)."""
         return {k: np.asarray(v) for k, v in self._predict(variables, jnp.asarray(images)).items()}
-
-    def load_pretrained(self, state, cfg: Config):
-        """Replaces both encoders' parameters with ImageNet weights from --weights_init."""
-        if not cfg.model.weights_init:
-            return state
-        from jaxdepth.models.pretrained import apply_imagenet_weights
-
-        return apply_imagenet_weights(state, cfg.model.weights_init,
-                                              num_layers=cfg.model.num_layers,
-                                              pose_num_layers=cfg.model.pose_num_layers)
 
     def visualize(self, state, batch) -> dict:
         """Pictures of the first sample: the input and colour-mapped / [0, 1] maps."""
@@ -141,8 +147,9 @@ class Method:
         return out
 
     def loader_options(self) -> dict:
-        """Extra `KITTIRawDataset` arguments the evaluation loaders need for `predict_batch`
-        (planes: the superpixel settings)."""
+        """Extra `KITTIRawDataset` arguments the training and evaluation loaders need for
+        what the method reads from a batch beyond the images (planes: the superpixel
+        settings)."""
         return {}
 
     def predict_batch(self, variables, batch) -> dict:
@@ -186,22 +193,14 @@ class Method:
         return out
 
 
-def init_depth_bias(cfg: Config):
-    """The disparity head's initial bias for --init_depth (None: the default initialisation)."""
-    m = cfg.model
-    return geometry.depth_to_logit(m.init_depth, m.min_depth, m.max_depth) if m.init_depth \
-        else None
-
-
 def available():
-    return sorted(set(_REGISTRY) | set(_MODULES))
+    """The registered ``--method`` names, sorted."""
+    return sorted(_REGISTRY)
 
 
 def get(cfg: Config) -> Method:
     """The method named by --method."""
     name = cfg.loss.method
-    if name not in _REGISTRY and name in _MODULES:
-        importlib.import_module(_MODULES[name])
     if name not in _REGISTRY:
         raise ConfigError(f"--method={name}: unknown (available: {', '.join(available())})")
     return _REGISTRY[name](cfg)

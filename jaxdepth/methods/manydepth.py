@@ -8,6 +8,8 @@ teacher's and the pose network's updates are exactly zero (`freeze_after`), and 
 stops moving its adaptive depth range at the same count. From that step on the train step
 is recompiled with the teacher's and the pose network's BatchNorm in eval mode (running
 statistics, no longer updated), as the reference puts the frozen networks in eval mode.
+The network also draws the lookup-frame augmentation (static camera / missing frame, from
+the train step's key) and moves the depth range; the freeze is this module's.
 
 `predict` is the single-frame teacher (what a test frame without a previous frame gets);
 `predict_multi` the multi-frame network on a (target, previous frame, K) triple.
@@ -22,11 +24,12 @@ import numpy as np
 import optax
 
 from jaxdepth import geometry
-from jaxdepth.models.manydepth_net import NEVER, ManyDepthNet
-from jaxdepth.objectives import manydepth as md_obj
-from jaxdepth.training import step as step_lib
 from jaxdepth.config import Config
-from jaxdepth.methods.base import Method, register
+from jaxdepth.methods.base import Method, make_optimizer, register
+from jaxdepth.models.convert import load_variables
+from jaxdepth.models.manydepth_net import NEVER, ManyDepthNet
+from jaxdepth.models.pretrained import apply_imagenet_weights, graft
+from jaxdepth.objectives import manydepth as md_obj
 
 # Top-level parameter groups frozen with the teacher.
 FROZEN_GROUPS = ("depth", "pose")
@@ -84,7 +87,7 @@ class ManyDepthMethod(Method):
             matching_border=mf.matching_border, depth_bin_momentum=mf.depth_bin_momentum,
             min_depth_bin_init=mf.min_depth_bin_init, max_depth_bin_init=mf.max_depth_bin_init,
             static_camera_prob=mf.static_camera_prob, missing_frame_prob=mf.missing_frame_prob,
-            freeze_step=freeze, seed=cfg.run.seed)
+            freeze_step=freeze)
 
     def build_objective(self, cfg: Config):
         return md_obj.make_objective(cfg)
@@ -92,7 +95,7 @@ class ManyDepthMethod(Method):
     def make_optimizer(self, cfg: Config, steps_per_epoch: int):
         """Adam with the step decay, then `freeze_after`; also rebinds the model so that its
         depth range freezes at the same update count."""
-        base, schedule = step_lib.make_optimizer(cfg, steps_per_epoch)
+        base, schedule = make_optimizer(cfg, steps_per_epoch)
         at = freeze_step(cfg, steps_per_epoch)
         self.model = self.build_model(cfg, freeze=at)
         return optax.chain(base, freeze_after(at)), schedule
@@ -109,22 +112,26 @@ class ManyDepthMethod(Method):
         return [p for p in phases if p[0] < at] + [(at, frozen, active)] + \
             [(first, frozen, objective) for first, _, objective in phases if first > at]
 
-    def load_pretrained(self, state, cfg: Config):
+    def _phase_notes(self, first: int, steps_per_epoch: int) -> list[str]:
+        notes = super()._phase_notes(first, steps_per_epoch)
+        at = freeze_step(self.cfg, steps_per_epoch)
+        if first >= at:
+            notes.append("teacher and pose network frozen" if first == at else "")
+        return notes
+
+    def load_pretrained(self, state, cfg: Config, teacher=None):
         """ImageNet weights into the teacher, pose and multi-frame encoders (--weights_init
         FILE.npz; conv1 .. layer4 of the matching encoder, reduce_conv keeps its init)."""
         if not cfg.model.weights_init:
             return state
-        from jaxdepth.models.convert import load_variables
-        from jaxdepth.models.pretrained import _graft, apply_imagenet_weights
-
         state = apply_imagenet_weights(state, cfg.model.weights_init)
         enc = load_variables(cfg.model.weights_init)
         where = f"{cfg.model.weights_init}:multi_encoder"
-        params = {**state["params"], "multi_encoder": _graft(
+        params = {**state["params"], "multi_encoder": graft(
             state["params"]["multi_encoder"], enc["params"], where)}
         stats = dict(state["batch_stats"])
         if enc.get("batch_stats"):
-            stats["multi_encoder"] = _graft(stats["multi_encoder"], enc["batch_stats"], where)
+            stats["multi_encoder"] = graft(stats["multi_encoder"], enc["batch_stats"], where)
         return {**state, "params": params, "batch_stats": stats}
 
     def _predict_fn(self, variables, image):
@@ -164,11 +171,3 @@ class ManyDepthMethod(Method):
         j = list(self.cfg.data.frame_ids).index(-1)
         return self.predict_multi(variables, batch.images[:, 0], batch.images[:, j],
                                   batch.K)["depth"]
-
-    def predict_split_multiframe(self, variables, cfg: Config, data_path, split_file,
-                                 batch_size=4, img_ext="", progress=True):
-        """Multi-frame disparities of a split (`multiframe_eval.predict_split_multiframe`)."""
-        from jaxdepth.evaluation.multiframe import predict_split_multiframe
-
-        return predict_split_multiframe(self, variables, cfg, data_path, split_file,
-                                        batch_size, img_ext, progress)

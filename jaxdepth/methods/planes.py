@@ -5,7 +5,7 @@ The variants of the paper's Table 4 are flags (`PlanesConfig`), chosen once here
 input channels and head, and the objective's smoothness term and normal loss
 (`jaxdepth.objectives.planes.make_objective`). The model reads ``batch.images_aug``,
 ``batch.superpixels`` and ``batch.K``; the loaders carry superpixels whenever the variant uses
-them (`superpixel_settings`).
+them (`superpixel_settings`, handed to the loaders by `loader_options`).
 """
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ from jaxdepth.data.superpixels import SuperpixelSettings, compute_superpixels
 from jaxdepth.models import planes_net
 from jaxdepth.objectives import planes as planes_obj
 from jaxdepth.config import Config
-from jaxdepth.methods.base import Method, register
+from jaxdepth.methods.base import register
+from jaxdepth.methods.monodepth2 import Monodepth2Method
 
 log = logging.getLogger(__name__)
 
@@ -41,8 +42,9 @@ def superpixel_settings(cfg: Config) -> Optional[SuperpixelSettings]:
 
 
 @register("planes")
-class PlanesMethod(Method):
-    """Plane fitting; `predict` also returns the scale-0 plane coefficients ('coeffs')."""
+class PlanesMethod(Monodepth2Method):
+    """Plane fitting; `predict` also returns the scale-0 plane coefficients ('coeffs'). The
+    training pictures are Monodepth2's."""
 
     def build_model(self, cfg: Config):
         return planes_net.PlanesNet(
@@ -89,7 +91,7 @@ class PlanesMethod(Method):
         out = self._predict(variables, jnp.asarray(images), jnp.asarray(K, jnp.float32), sp)
         return {k: np.asarray(v) for k, v in out.items()}
 
-    def load_pretrained(self, state, cfg: Config):
+    def load_pretrained(self, state, cfg: Config, teacher=None):
         """ImageNet weights into both encoders; conv1's extra input channels start at zero."""
         if not cfg.model.weights_init:
             return state

@@ -15,6 +15,7 @@ Checkpoints on disk: `save_variables` / `load_variables` use one `.npz` whose ke
 """
 from __future__ import annotations
 
+import json
 import pathlib
 import pickle
 import re
@@ -25,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdepth.data.errors import DataError
 from jaxdepth.models.depth_decoder import DepthDecoder
 from jaxdepth.models.pose_decoder import PoseDecoder
 from jaxdepth.models.resnet import RESNET_LAYOUTS, ResnetEncoder
@@ -281,8 +283,6 @@ def _read_npz(path: pathlib.Path) -> Dict[str, np.ndarray]:
     """{name: array} of an .npz; DataError naming the file when it is not a complete .npz
     of plain arrays (garbage, truncated, or holding pickled objects, which are never
     unpickled)."""
-    from jaxdepth.data.errors import DataError
-
     try:
         with np.load(path, allow_pickle=False) as data:
             if not hasattr(data, "files"):
@@ -312,7 +312,6 @@ def load_state_dict(path) -> Dict[str, np.ndarray]:
             f"reading {path} needs PyTorch, which is an optional extra. Install it, or save "
             "the state dict as .npz where torch is available: numpy.savez('model.npz', **{k: "
             "numpy.asarray(v) for k, v in torch.load(path, weights_only=True).items()})") from e
-    from jaxdepth.data.errors import DataError
 
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
@@ -388,8 +387,6 @@ def convert_checkpoint(input_path, output, num_layers: Optional[int] = None,
         if meta:
             # The training size Monodepth2 keeps in encoder.pth: evaluation and inference
             # resize to it (models.pretrained.load_monodepth2_folder reads this file).
-            import json
-
             (out / "monodepth2.json").write_text(json.dumps(meta, indent=2) + "\n")
             written.append(out / "monodepth2.json")
         return written

@@ -5,6 +5,7 @@
 - `conv` / `reflect_conv3x3`: convolutions with explicit symmetric padding, initialised as
   `torch.nn.Conv2d` is by default (the decoders were tuned with that initialisation).
 - `upsample_nearest2x`: nearest-neighbour x2 upsampling by broadcasting (no gather).
+- `AUGMENT_RNG`: the rng stream of train-time randomness inside a network.
 """
 from __future__ import annotations
 
@@ -13,6 +14,10 @@ from typing import Optional
 import jax
 import jax.numpy as jnp
 from flax import linen as nn
+
+# The rng stream a network draws its train-time randomness from (ManyDepth's lookup-frame
+# augmentation): the train step passes its key, folded with the step, under this name.
+AUGMENT_RNG = "augment"
 
 # torch.nn.Conv2d default: kaiming_uniform_(a=sqrt(5)) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)),
 # i.e. variance 1 / (3 fan_in).

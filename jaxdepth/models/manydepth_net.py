@@ -28,8 +28,8 @@ import jax.numpy as jnp
 from jaxdepth import cost_volume as cv
 from jaxdepth import geometry
 from jaxdepth.models.depth_decoder import DepthDecoder
-from jaxdepth.models.layers import (BatchNorm, resnet_kernel_init, torch_default_bias_init,
-                                    torch_default_kernel_init)
+from jaxdepth.models.layers import (AUGMENT_RNG, BatchNorm, resnet_kernel_init,
+                                    torch_default_bias_init, torch_default_kernel_init)
 from jaxdepth.models.monodepth2_net import DepthNet, PoseNet, encoder_channels
 from jaxdepth.models.outputs import ManyDepthOutputs
 from jaxdepth.models.resnet import RESNET_LAYOUTS, BasicBlock, Bottleneck
@@ -114,8 +114,8 @@ class ManyDepthNet(nn.Module):
     `apply(variables, batch, train=...)` reads ``batch.images_aug (B, F, H, W, 3)`` and
     ``batch.K`` and returns `ManyDepthOutputs`. In train mode (``mutable=['batch_stats']``)
     it also draws the lookup augmentation per sample (static camera with probability
-    static_camera_prob, else missing frame with missing_frame_prob) from
-    fold_in(key(seed), num_updates), and, while num_updates < freeze_step, moves the depth
+    static_camera_prob, else missing frame with missing_frame_prob) from the train step's
+    key (`_augment_key`), and, while num_updates < freeze_step, moves the depth
     range towards the teacher's (`update_depth_range`). The cost volume always uses the range
     from before the update. The pose given to the cost volume is a constant (stop_gradient):
     the pose network learns from the photometric losses only.
@@ -136,7 +136,7 @@ class ManyDepthNet(nn.Module):
     missing_frame_prob: float = 0.25
     freeze_step: int = NEVER
     frozen_eval: bool = False  # teacher and pose BatchNorm in eval mode (the frozen phase)
-    seed: int = 0
+    seed: int = 0  # the lookup draws of a forward pass given no AUGMENT_RNG key
 
     def setup(self):
         self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales))
@@ -165,9 +165,16 @@ class ManyDepthNet(nn.Module):
         a, t = self.pose(jnp.concatenate(pair, axis=-1), train=train)
         return a, t, geometry.pose_to_matrix(a, t, invert=fid < 0)
 
+    def _augment_key(self):
+        """The key of the lookup augmentation: the train step's (the AUGMENT_RNG stream,
+        already folded with the step), or, for a train-mode forward pass given none (a
+        direct `apply`), fold_in(key(seed), num_updates)."""
+        if self.has_rng(AUGMENT_RNG):
+            return self.make_rng(AUGMENT_RNG)
+        return jax.random.fold_in(jax.random.key(self.seed), self.num_updates.value)
+
     def _lookup_modes(self, batch_size):
-        key = jax.random.fold_in(jax.random.key(self.seed), self.num_updates.value)
-        u = jax.random.uniform(key, (batch_size,))
+        u = jax.random.uniform(self._augment_key(), (batch_size,))
         static = u < self.static_camera_prob
         missing = (~static) & (u < self.static_camera_prob + self.missing_frame_prob)
         return jnp.where(static, LOOKUP_STATIC, jnp.where(missing, LOOKUP_MISSING, LOOKUP_REAL))

@@ -20,6 +20,7 @@ from jaxdepth import planes
 from jaxdepth.geometry import invert_K
 from jaxdepth.models.monodepth2_net import DepthNet, PoseNet, source_frame_poses
 from jaxdepth.models.outputs import PlanesOutputs
+from jaxdepth.models.pretrained import apply_imagenet_weights as apply_rgb
 
 INPUT_CHANNELS = (3, 4, 6)
 
@@ -113,8 +114,6 @@ def apply_imagenet_weights(state: dict, path: str, in_channels: int) -> dict:
     """`jaxdepth.models.pretrained.apply_imagenet_weights` for a depth encoder with
     `in_channels` inputs: the weights go in through the RGB slice of conv1, then conv1 is
     expanded with `expand_first_conv`. Same file formats and errors as that function."""
-    from jaxdepth.models.pretrained import apply_imagenet_weights as apply_rgb
-
     if in_channels == 3:
         return apply_rgb(state, path)
     params = state["params"]

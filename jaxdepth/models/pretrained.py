@@ -6,6 +6,7 @@ Nothing is downloaded: the file is the user's.
 """
 from __future__ import annotations
 
+import json
 import os
 from typing import Mapping
 
@@ -13,10 +14,11 @@ import jax
 import numpy as np
 
 from jaxdepth.data.errors import DataError
-from jaxdepth.models.convert import load_variables
+from jaxdepth.models import convert
+from jaxdepth.models.resnet import RESNET_LAYOUTS
 
 
-def _graft(target: Mapping, source: Mapping, where: str):
+def graft(target: Mapping, source: Mapping, where: str):
     """A copy of `target` with every leaf of `source` put in; shapes must agree."""
     out = dict(target)
     for k, v in source.items():
@@ -24,7 +26,7 @@ def _graft(target: Mapping, source: Mapping, where: str):
             raise ValueError(f"{where}/{k}: not a parameter of the model (architecture "
                              "mismatch: check --num_layers)")
         if isinstance(v, Mapping):
-            out[k] = _graft(target[k], v, f"{where}/{k}")
+            out[k] = graft(target[k], v, f"{where}/{k}")
         else:
             t = target[k]
             if tuple(t.shape) != tuple(np.shape(v)):
@@ -68,9 +70,9 @@ def apply_imagenet_weights(state: dict, path: str, num_layers: int = 18,
             f = os.path.join(path, f"{name}.npz")
             if not os.path.isfile(f):
                 raise FileNotFoundError(f"--weights_init={path}: missing {name}.npz")
-            pieces[loc] = load_variables(f)
+            pieces[loc] = convert.load_variables(f)
     else:
-        enc = load_variables(path)
+        enc = convert.load_variables(path)
         pieces = {("depth", "encoder"): enc, ("pose", "encoder"): tile_first_conv(enc, 2)}
     params, stats = dict(state["params"]), dict(state["batch_stats"])
     for (net, part), var in pieces.items():
@@ -78,10 +80,10 @@ def apply_imagenet_weights(state: dict, path: str, num_layers: int = 18,
             continue   # no pose network (ground-truth poses) or the PoseCNN: nothing to put there
         where = f"{path}:{net}/{part}"
         params[net] = dict(params[net])
-        params[net][part] = _graft(params[net][part], var["params"], where)
+        params[net][part] = graft(params[net][part], var["params"], where)
         if var.get("batch_stats"):
             stats[net] = dict(stats[net])
-            stats[net][part] = _graft(stats[net][part], var["batch_stats"], where)
+            stats[net][part] = graft(stats[net][part], var["batch_stats"], where)
     return {**state, "params": params, "batch_stats": stats}
 
 
@@ -112,13 +114,11 @@ def is_monodepth2_folder(path) -> bool:
 
 def _read_part(path: str):
     """(state dict or None, converted variables or None, metadata) of one weights file."""
-    from jaxdepth.models import convert
-
     if path.endswith(".npz"):
         with np.load(path, allow_pickle=False) as data:
             keys = list(data.files)
         if keys and all(k.split("/")[0] in ("params", "batch_stats") for k in keys):
-            return None, load_variables(path), {}
+            return None, convert.load_variables(path), {}
     try:
         sd = convert.load_state_dict(path)
     except ImportError as err:
@@ -142,8 +142,6 @@ def load_monodepth2_folder(path) -> dict:
     size stored in encoder.pth, or in monodepth2.json beside converted .npz files),
     'use_stereo', 'num_layers', 'pose_num_layers' (None without pose weights), 'scales'
     and 'files' (what was read)."""
-    from jaxdepth.models import convert
-
     path = os.fspath(path)
     files = {n: monodepth2_part(path, n) for n in MONODEPTH2_DEPTH_PARTS + MONODEPTH2_POSE_PARTS}
     missing = [n for n in MONODEPTH2_DEPTH_PARTS if files[n] is None]
@@ -187,8 +185,6 @@ def load_monodepth2_folder(path) -> dict:
     if not meta:
         meta_file = os.path.join(path, MONODEPTH2_META_FILE)
         if os.path.isfile(meta_file):
-            import json
-
             with open(meta_file) as f:
                 meta = json.load(f)
     if "height" not in meta or "width" not in meta:
@@ -205,8 +201,6 @@ def load_monodepth2_folder(path) -> dict:
 
 def _resnet_depth(variables) -> int:
     """ResNet depth of converted `ResnetEncoder` variables, from its block names / layout."""
-    from jaxdepth.models.resnet import RESNET_LAYOUTS
-
     names = variables["params"]
     blocks = tuple(len({k for k in names if k.startswith(f"layer{s}_")}) for s in range(1, 5))
     bottleneck = any("conv3" in v for k, v in names.items() if k.startswith("layer"))

@@ -28,6 +28,7 @@ or, with ground-truth poses (the ScanNet protocol, `pose_fn=ground_truth_poses`)
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import Sequence
 
 import jax
@@ -156,7 +157,5 @@ def loss_settings(cfg) -> dict:
 
 def make_objective(cfg):
     """Binds the config once (no option branches inside the loss)."""
-    from functools import partial
-
     return partial(monodepth2_loss, **loss_settings(cfg),
                    pose_fn=POSE_SOURCES[cfg.model.pose_source])

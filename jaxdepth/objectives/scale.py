@@ -151,10 +151,6 @@ def pair_translations(outputs, frame_ids: Sequence[int]):
     return md2.source_poses(axisangle, t, frame_ids)[..., :3, 3]
 
 
-def scale_terms_enabled(scale_cfg) -> bool:
-    return scale_cfg.velocity_weight > 0 or scale_cfg.gps_weight > 0
-
-
 def _require(batch, fields, flag):
     missing = [f for f in fields if getattr(batch, f, None) is None]
     if missing:

@@ -23,8 +23,11 @@ import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
+from jaxdepth.config import Config
 from jaxdepth.data.errors import DataError
 from jaxdepth.data.io import atomic_open
+from jaxdepth.methods.monodepth2 import weights_folder_config
+from jaxdepth.models import pretrained
 
 log = logging.getLogger(__name__)
 
@@ -359,6 +362,18 @@ def load_for_inference(path: str, abstract_state=None):
     abstract_state None restores the saved structure as it is (dicts and arrays)."""
     out = _restore_user_checkpoint(path, abstract_state, with_state=True)
     return out["state"], out["meta"]
+
+
+def load_trained(path: str):
+    """-> (config, variables) of a trained network: a jaxdepth run directory / checkpoint
+    folder (`load_for_inference`: verified, a damaged one refused) or a Monodepth2 weights
+    folder (`models.pretrained.load_monodepth2_folder`)."""
+    if pretrained.is_monodepth2_folder(path):
+        info = pretrained.load_monodepth2_folder(path)
+        return weights_folder_config(info), info["variables"]
+    state, record = load_for_inference(path)
+    return (Config.from_dict(record["config"]),
+            {"params": state["params"], "batch_stats": state["batch_stats"]})
 
 
 def read_record(path: str) -> dict:

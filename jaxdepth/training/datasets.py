@@ -6,10 +6,15 @@ from typing import NamedTuple, Optional
 
 import jax
 
+from jaxdepth import methods
+from jaxdepth.config import SCANNET_DATASETS, Config, ConfigError
 from jaxdepth.data.augment import AugmentSettings
 from jaxdepth.data.kitti import KITTIOdometryDataset, KITTIRawDataset
 from jaxdepth.data.loader import BatchLoader
-from jaxdepth.config import SCANNET_DATASETS, Config, ConfigError
+from jaxdepth.data.scannet import ScanNetDataset
+from jaxdepth.data.splits import splits_dir
+from jaxdepth.data.synthetic import driving as synthetic
+from jaxdepth.data.synthetic import indoor as synthetic_scannet
 
 
 class Loaders(NamedTuple):
@@ -32,8 +37,6 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
     if cfg.data.dataset == "synthetic_scannet":
         if os.path.isfile(scannet_scene_lists(root, "train")[0]):
             return root
-        from jaxdepth.data.synthetic import indoor as synthetic_scannet
-
         n = cfg.data.synthetic_sequences
         print(f"--data_path={root} does not hold the synthetic indoor scenes: generating "
               f"{n} rooms x {cfg.data.synthetic_frames} frames (ScanNet layout) there ...",
@@ -45,8 +48,6 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
         return root
     if os.path.isfile(os.path.join(root, "splits", "train_files.txt")):
         return root
-    from jaxdepth.data.synthetic import driving as synthetic
-
     print(f"--data_path={root} does not hold the synthetic driving data: generating "
           + synthetic.describe_driving_dataset(
               cfg.data.synthetic_sequences, cfg.data.synthetic_frames, cfg.data.synthetic_width,
@@ -79,8 +80,6 @@ def split_file(cfg: Config, which: str) -> str:
     candidates = []
     if cfg.data.dataset == "synthetic":
         candidates.append(os.path.join(cfg.data.data_path, "splits", f"{which}_files.txt"))
-    from jaxdepth.data.splits import splits_dir
-
     candidates += [os.path.join(cfg.data.data_path, "splits", cfg.data.split, f"{which}_files.txt"),
                    os.path.join(str(splits_dir()), cfg.data.split, f"{which}_files.txt")]
     for c in candidates:
@@ -94,8 +93,6 @@ def split_file(cfg: Config, which: str) -> str:
 
 def make_scannet_dataset(cfg: Config, scene_list: str, *, train: bool, depth_gt=False):
     """ScanNet scenes under the VDN protocol (targets every 10th frame, poses_gt always)."""
-    from jaxdepth.data.scannet import ScanNetDataset
-
     d = cfg.data
     augment = (AugmentSettings(color_jitter=d.color_jitter, flip=d.flip, zoom_prob=d.zoom_prob)
                if train else None)
@@ -109,6 +106,8 @@ def make_scannet_dataset(cfg: Config, scene_list: str, *, train: bool, depth_gt=
 
 
 def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, **kwargs):
+    """The dataset of a split; `kwargs`: further KITTI dataset options (the method's
+    `loader_options`, the scale terms' `scale_options`)."""
     d = cfg.data
     if d.dataset in SCANNET_DATASETS:
         return make_scannet_dataset(cfg, split_path, train=train, depth_gt=depth_gt)
@@ -120,10 +119,6 @@ def make_dataset(cfg: Config, split_path: str, *, train: bool, depth_gt=False, *
     if train:
         common["augment"] = AugmentSettings(color_jitter=d.color_jitter, flip=d.flip,
                                             zoom_prob=d.zoom_prob)
-    if cfg.loss.method == "planes":  # the target frame's superpixels, when the variant uses them
-        from jaxdepth.methods.planes import superpixel_settings
-
-        common["superpixels"] = superpixel_settings(cfg)
     common.update(kwargs)
     if d.dataset in ("kitti", "synthetic"):
         return KITTIRawDataset(d.data_path, split_file=split_path, load_depth_gt=depth_gt,
@@ -178,7 +173,10 @@ def build_loaders(cfg: Config) -> Loaders:
                 if cfg.data.dataset == "scannet" else "")
         raise ConfigError(f"--data_path={cfg.data.data_path}: no such directory{hint}")
     pc, pi = jax.process_count(), jax.process_index()
-    train_ds = make_dataset(cfg, split_file(cfg, "train"), train=True, **scale_options(cfg))
+    # what the method reads from a batch beyond the images (planes: superpixels)
+    options = methods.get(cfg).loader_options()
+    train_ds = make_dataset(cfg, split_file(cfg, "train"), train=True, **options,
+                            **scale_options(cfg))
     if scale_options(cfg):
         train_ds = RelativeTimes(train_ds)
     bs = cfg.optim.batch_size
@@ -194,7 +192,7 @@ def build_loaders(cfg: Config) -> Loaders:
         gt = {"synthetic": "improved", "kitti_odom": False}.get(cfg.data.dataset, "velodyne")
         if cfg.data.dataset in SCANNET_DATASETS:
             gt = True
-        val_ds = make_dataset(cfg, val_path, train=False, depth_gt=gt)
+        val_ds = make_dataset(cfg, val_path, train=False, depth_gt=gt, **options)
         val_bs = max(pc, min(bs, len(val_ds)) // pc * pc)
         if len(val_ds) >= val_bs:
             val = BatchLoader(val_ds, val_bs, shuffle=False, drop_last=True,

@@ -1,24 +1,12 @@
-"""Run logs: tensorboardX scalars and pictures (inputs, colour-mapped disparity, automask),
-and the colour map used by `bin/infer.py` too. numpy only on this side of the step."""
+"""Run logs: tensorboardX scalars and pictures (inputs, colour-mapped disparity, automask;
+the colour map is `jaxdepth.methods.pictures.colormap`) and the run header. numpy only on
+this side of the step."""
 from __future__ import annotations
 
 import os
 
 import numpy as np
-
-
-def colormap(x: np.ndarray, vmin=None, vmax=None, name: str = "magma") -> np.ndarray:
-    """(H, W) values -> (H, W, 3) uint8 colours; range from the 5th / 95th percentiles
-    by default (Monodepth2's disparity previews use the 95th percentile as vmax)."""
-    from matplotlib import colormaps
-
-    x = np.asarray(x, np.float64)
-    finite = np.isfinite(x)
-    vals = x[finite] if finite.any() else np.zeros(1)
-    lo = np.percentile(vals, 5) if vmin is None else vmin
-    hi = np.percentile(vals, 95) if vmax is None else vmax
-    t = np.clip((np.where(finite, x, lo) - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
-    return (colormaps[name](t)[..., :3] * 255).astype(np.uint8)
+from tensorboardX import SummaryWriter
 
 
 def run_header(cfg, *, split_path: str, samples: int, steps_per_epoch: int, total_steps: int,
@@ -64,8 +52,6 @@ class RunLogger:
     def __init__(self, run_dir: str, enabled: bool = True):
         self.writer = None
         if enabled:
-            from tensorboardX import SummaryWriter
-
             self.writer = SummaryWriter(os.path.join(run_dir, "tb"))
 
     def scalars(self, step: int, values: dict, prefix: str = "train"):

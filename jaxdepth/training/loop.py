@@ -10,16 +10,19 @@ import bisect
 import json
 import math
 import os
+import socket
 import sys
 import time
 
 import jax
 import numpy as np
+from jax._src import distributed  # the client jax.distributed.initialize makes
+from tqdm.auto import tqdm
 
-from jaxdepth.training import checkpoint as ckpt_lib
-from jaxdepth.training import collapse, step as step_lib
 from jaxdepth import methods
 from jaxdepth.config import Config, ConfigError, check_files, validate
+from jaxdepth.training import checkpoint as ckpt_lib
+from jaxdepth.training import collapse, step as step_lib
 from jaxdepth.training.datasets import build_loaders, split_file
 from jaxdepth.training.logging import RunLogger, run_header
 
@@ -61,8 +64,6 @@ def compile_together(fn, args, name: str):
     if jax.process_count() == 1:
         return fn
     compiled = fn.lower(*args).compile()
-    from jax._src import distributed  # the client jax.distributed.initialize made
-
     distributed.global_state.client.wait_at_barrier(
         f"jaxdepth_compiled_{name}", timeout_in_ms=COMPILE_BARRIER_TIMEOUT_S * 1000)
     return compiled
@@ -76,8 +77,6 @@ def check_coordinator_port(address: str):
     the two: processes of different runs pair up and wait on each other's collectives. A
     plain bind, which SO_REUSEPORT does not excuse, shows whether anything holds the port
     (typically the processes of an earlier run that are still alive)."""
-    import socket
-
     try:
         port = int(address.rsplit(":", 1)[1])
     except (IndexError, ValueError):
@@ -158,8 +157,6 @@ def use_compilation_cache(run_cfg) -> str:
 
 
 def _progress(total, initial, enabled):
-    from tqdm.auto import tqdm
-
     return tqdm(total=total, initial=initial, disable=not enabled, dynamic_ncols=True,
                 desc="train", unit="step")
 
@@ -179,25 +176,13 @@ def process_local(tree):
                         tree)
 
 
-def phase_labels(cfg: Config, starts: list[int], steps_per_epoch: int) -> list[str]:
-    """What changes at each train phase's first step (Method.train_phases order)."""
-    warm = (cfg.loss.automask_warmup_epochs * steps_per_epoch
-            if cfg.loss.automask and cfg.loss.automask_warmup_epochs > 0 else None)
-    freeze = None
-    if cfg.loss.method == "manydepth":
-        from jaxdepth.methods.manydepth import freeze_step
-
-        freeze = freeze_step(cfg, steps_per_epoch)
-    labels = []
-    for first in starts:
-        parts = []
-        if warm is not None:
-            parts.append("automask warm-up, no automask" if first < warm else
-                         "automask on" if first == warm else "")
-        if freeze is not None and first >= freeze:
-            parts.append("teacher and pose network frozen" if first == freeze else "")
-        labels.append(", ".join(p for p in parts if p) or "training")
-    return labels
+def pretrained_state(method, state, cfg: Config):
+    """`method.load_pretrained` on a freshly initialised state, given the trained run the
+    method learns from (`Method.teacher_checkpoint`: self-teaching's teacher), which is
+    restored here, where checkpoints are read."""
+    path = method.teacher_checkpoint(cfg)
+    teacher = ckpt_lib.load_trained(path) if path else None
+    return method.load_pretrained(state, cfg, teacher)
 
 
 def _say(bar, message: str):
@@ -361,7 +346,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
     else:
         state = step_lib.init_state(method.model, optimizer, jax.random.key(cfg.run.seed),
                                     sample, mesh)
-        state = method.load_pretrained(state, cfg)
+        state = pretrained_state(method, state, cfg)
 
     # One compiled step per training phase (automask warm-up, frozen teacher, ...).
     phases = method.train_phases(steps_per_epoch)
@@ -371,7 +356,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
         model, collapse.with_disparity_stats(objective, cfg.model.min_depth, cfg.model.max_depth),
         optimizer, mesh, steps_per_epoch) for _, model, objective in phases]
     phase_starts = [first for first, _, _ in phases]
-    labels = phase_labels(cfg, phase_starts, steps_per_epoch)
+    labels = method.phase_labels(phase_starts, steps_per_epoch)
     key = jax.random.key(cfg.run.seed + 1)
     if is_main:
         print(run_header(cfg, split_path=split_file(cfg, "train"),

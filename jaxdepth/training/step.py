@@ -1,4 +1,5 @@
-"""Train state, optimiser and the one jitted, sharded train step.
+"""Train state and the one jitted, sharded train step (the optimiser is the method's:
+`jaxdepth.methods.make_optimizer` by default).
 
 The state is a plain dict pytree ``{params, batch_stats, opt_state, step}``. Data parallelism is
 the sharding of that one function: the batch is split over the ``data`` axis of a mesh spanning
@@ -15,7 +16,7 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from jaxdepth.config import Config, lr_boundaries
+from jaxdepth.models.layers import AUGMENT_RNG
 
 
 def make_mesh(devices=None):
@@ -28,13 +29,6 @@ def make_mesh(devices=None):
 def shardings(mesh):
     """(replicated, batch-sharded) NamedShardings of the mesh."""
     return NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
-
-
-def make_optimizer(cfg: Config, steps_per_epoch: int):
-    """Adam with Monodepth2's step decay (see `config.lr_boundaries`)."""
-    schedule = optax.piecewise_constant_schedule(
-        cfg.optim.learning_rate, lr_boundaries(cfg.optim, steps_per_epoch))
-    return optax.adam(schedule), schedule
 
 
 def batch_spec(batch):
@@ -84,7 +78,9 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None,
     objective(outputs, batch, key) -> (loss, aux scalars); `outputs` is what
     ``model.apply(variables, batch, train=True)`` returns (models read the fields they need:
     ``images_aug``, ``K``, ``superpixels`` ...). The key is folded with the
-    step counter inside, so the same seed gives the same noise at the same step.
+    step counter inside, so the same seed gives the same noise at the same step; the
+    objective gets it, and so does the network as its AUGMENT_RNG stream (ManyDepth's
+    lookup augmentation; a network that draws nothing compiles to the same step).
     An objective with ``needs_epoch`` (G2S's epoch-dependent weight) is also given
     ``epoch = step // steps_per_epoch`` (traced: one compiled step for all epochs).
     """
@@ -99,7 +95,7 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None,
         def loss_fn(params):
             outputs, new_vars = model.apply(
                 {"params": params, "batch_stats": state["batch_stats"]},
-                batch, train=True, mutable=["batch_stats"])
+                batch, train=True, mutable=["batch_stats"], rngs={AUGMENT_RNG: key})
             loss, aux = objective(outputs, batch, key, **epoch)
             return loss, (aux, new_vars["batch_stats"])
 
@@ -117,16 +113,6 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None,
     repl, data = shardings(mesh)
     return jax.jit(step, donate_argnums=(0,), in_shardings=(repl, data, repl),
                    out_shardings=(repl, repl))
-
-
-def make_predict_fn(model, method=None):
-    """Jitted eval-mode forward pass ``predict(variables, images) -> outputs``."""
-
-    def predict(variables, images):
-        kwargs = {"method": method} if method is not None else {}
-        return model.apply(variables, images, train=False, **kwargs)
-
-    return jax.jit(predict)
 
 
 def put_batch(batch, mesh=None):

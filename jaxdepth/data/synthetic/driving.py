@@ -7,7 +7,7 @@ own (one ahead at about the camera's speed, the "holes" case; oncoming ones). A 
 the right lane at 8-12 m/s with small smooth yaw, pitch and roll, at 10 fps; camera 2 sits
 1.65 m above the road and sees KITTI's normalised intrinsics (fx 0.58 W, fy 1.92 H,
 cx 0.5 W, cy 0.5 H). Images, exact depth, material ids and a 64-beam velodyne scan come from
-the ray caster in `synthetic_render`; files follow `synthetic_kitti`.
+the ray caster in `render`; files follow `kitti_files`.
 
 Layout under `out_dir` (KITTI raw, plus two documented extras):
     <date>/calib_cam_to_cam.txt, calib_velo_to_cam.txt, calib_imu_to_velo.txt

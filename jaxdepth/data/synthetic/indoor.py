@@ -7,7 +7,7 @@ textureless on purpose (the ceiling, one or two walls, a plain cabinet). A hand-
 drifts at 1-2 cm per frame through the free middle of the room, turning slowly (about
 0.5 degrees per frame) and bobbing slightly, so that for every 10th frame the frames 3-8
 steps before and after it satisfy the VDN source rule (5-10 cm, <= 5 degrees;
-`scannet.select_sources`). Images and exact depth come from `synthetic_render`.
+`scannet.select_sources`). Images and exact depth come from `render`.
 
 Layout under `out_dir` (what `jaxdepth.data.scannet` reads):
 

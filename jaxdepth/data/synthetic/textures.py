@@ -15,6 +15,7 @@ import functools
 
 import cv2
 import numpy as np
+import skimage.data
 
 PATTERN_NONE, PATTERN_WINDOWS, PATTERN_ROAD = 0, 1, 2
 SOURCE_SIZE = 256           # every source texture is resampled to 256 x 256 texels
@@ -123,7 +124,6 @@ def fractal_noise(size: int, beta: float, seed: int) -> np.ndarray:
 
 def photo(name: str) -> np.ndarray:
     """A photograph bundled with scikit-image as float32 in [0, 1] (grey or RGB)."""
-    import skimage.data
     if name not in PHOTOS:
         raise ValueError(f"photo: {name!r} is not one of the bundled photographs {sorted(PHOTOS)}")
     img = getattr(skimage.data, name)()
@@ -217,7 +217,7 @@ def _grouped(key):
 
 
 def shade(scene, hits: dict, pixel_angle: float) -> tuple[np.ndarray, np.ndarray]:
-    """Lambertian albedo * light for the `synthetic_render.surface` hits of a Scene.
+    """Lambertian albedo * light for the `render.surface` hits of a Scene.
     pixel_angle: radians per pixel (sets the texture filter footprint). Returns colour (n, 3)
     float32 and material (n,) with pattern overrides (e.g. lane markings)."""
     lt, atlas = scene.look_table, scene.atlas

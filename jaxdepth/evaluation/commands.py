@@ -1,0 +1,123 @@
+"""The command lines: each bin/ script that runs a model parses its flags (`jaxdepth.config`)
+and calls one function here, which checks the output paths before the long work, runs it,
+prints what a user reads and writes the files. (Imported by the scripts after parsing, so
+that `--help` stays quick and lists the script's own flags, not orbax's.)"""
+from __future__ import annotations
+
+import json
+import os
+from typing import Sequence
+
+from jaxdepth.config import Config, require_writable
+from jaxdepth.config.evaluation import (EvaluateFlags, EvaluatePoseFlags, InferFlags,
+                                        ReconstructFlags)
+from jaxdepth.data.io import atomic_open
+from jaxdepth.data.splits import EIGEN_TO_BENCHMARK_IDS, shipped_split_file, splits_dir
+from jaxdepth.evaluation.depth import (DepthEvaluation, benchmark_predictions,
+                                       evaluate_after_training, evaluate_checkpoint)
+from jaxdepth.evaluation.infer import infer as infer_images, list_images
+from jaxdepth.evaluation.pose import evaluate_pose_checkpoint
+from jaxdepth.evaluation.reconstruct import reconstruct_scene
+from jaxdepth.training import loop
+
+
+def _write_json(path: str, obj) -> None:
+    # temp file + rename: an interrupted write never leaves a truncated JSON behind
+    with atomic_open(path) as fh:
+        fh.write(json.dumps(obj, indent=2))
+
+
+def train(cfg: Config, flags_text: str) -> None:
+    """bin/train.py: trains (`training.loop.train`), says where the run is, and with
+    --evaluate_after prints the Eigen-protocol table of the test split."""
+    summary = loop.train(cfg, flags_text=flags_text)
+    print(f"finished at step {summary['step']}; run directory: {summary['run_dir']}")
+    if cfg.run.evaluate_after:
+        evaluate_after_training(cfg)
+
+
+def evaluate(opts: EvaluateFlags) -> None:
+    """bin/evaluate.py, its flags folded (`config.evaluation.fold_monodepth2`): the table (or
+    for --eval_split benchmark the benchmark PNGs), --output JSON (and <output>_moving.json /
+    _materials.json), --save_pred_disps, the sparsification PNGs."""
+    stem = os.path.splitext(opts.output)[0]
+    plot_dir = os.path.dirname(os.path.abspath(opts.output)) if opts.output else opts.checkpoint
+    # Before the long work: a read-only output folder fails now, not after the evaluation.
+    require_writable("output", opts.output)
+    if opts.uncertainty and not opts.output:
+        require_writable("checkpoint", plot_dir, is_dir=True)
+    save_disps = ""
+    if opts.save_pred_disps:
+        save_disps = os.path.join(opts.out_dir, f"disps_{opts.split_name}_split.npy")
+        require_writable("eval_out_dir" if opts.eval_out_dir else "save_pred_disps", save_disps)
+    req = DepthEvaluation(
+        checkpoint=opts.checkpoint, data_path=opts.data_path,
+        split_file=opts.split_file or str(shipped_split_file(opts.split)), gt=opts.gt,
+        gt_file=opts.gt_depths, scaling=opts.scaling,
+        pred_depth_scale_factor=opts.pred_depth_scale_factor, post_process=opts.post_process,
+        num_test_samples=opts.num_test_samples, ext_disp=opts.ext_disp_to_eval,
+        ext_disp_indices=str(splits_dir() / EIGEN_TO_BENCHMARK_IDS)
+        if opts.eval_eigen_to_benchmark else "", save_pred_disps=save_disps,
+        baselines=opts.baselines, train_split_file=opts.train_split_file,
+        uncertainty=opts.uncertainty, plot_dir=plot_dir,
+        plot_prefix=os.path.basename(stem) + "_sparsification" if stem else "sparsification",
+        materials=opts.materials, multiframe=opts.multiframe,
+        moving_objects=opts.moving_objects, batch_size=opts.batch_size, img_ext=opts.img_ext,
+        num_threads=opts.num_workers)
+    if opts.split == "benchmark" and not opts.split_file:
+        out = os.path.join(opts.out_dir, "benchmark_predictions")
+        require_writable("eval_out_dir", out, is_dir=True)
+        res = benchmark_predictions(req, out)
+        print(f"evaluated: {res['description']}")
+        if save_disps:
+            print(f"wrote {save_disps}")
+        print(f"wrote {len(res['pngs'])} benchmark predictions (depth = 5.4 / disparity at "
+              f"1216x352, as Monodepth2) to {out}; the KITTI benchmark has no public ground "
+              "truth, so nothing is scored")
+        return
+    res = evaluate_checkpoint(req)
+    print(res["table"])
+    if save_disps:
+        print(f"wrote {save_disps}")
+    if opts.output:
+        _write_json(opts.output, {k: {m: float(v) for m, v in r.items()}
+                                  for k, r in res["rows"].items()})
+        if res["moving"]:
+            _write_json(stem + "_moving.json", res["moving"])
+        if res["materials"]:
+            _write_json(stem + "_materials.json", res["materials"])
+    for path in res["plots"]:
+        print(f"wrote {path}")
+
+
+def evaluate_pose(opts: EvaluatePoseFlags) -> None:
+    """bin/evaluate_pose.py: the ATE table (and --output JSON)."""
+    require_writable("output", opts.output)   # before the long work
+    res = evaluate_pose_checkpoint(
+        opts.checkpoint, opts.data_path, sequences=opts.sequences, split_file=opts.split_file,
+        batch_size=opts.batch_size, img_ext=opts.img_ext, output=opts.output)
+    print(res["table"])
+
+
+def infer(opts: InferFlags, inputs: Sequence[str]) -> None:
+    """bin/infer.py: depth (and uncertainty) files for the images named by `inputs` (one
+    image or folder, or a PREVIOUS TARGET frame pair), beside them or in --output_dir."""
+    target = inputs[-1]
+    paths = sum((list_images(p, log=print) for p in inputs), [])
+    out = opts.output_dir or (target if os.path.isdir(target) else os.path.dirname(target))
+    require_writable("output_dir", out or ".", is_dir=True)   # before loading the model
+    written = infer_images(paths, opts.checkpoint, out or ".")
+    print(f"wrote {len(written)} files to {out or '.'}")
+
+
+def reconstruct(opts: ReconstructFlags) -> None:
+    """bin/reconstruct.py: the meshes, the precision / recall table and its files."""
+    keep = opts.keep_percents
+    require_writable("output_dir", opts.output_dir, is_dir=True)   # before the long work
+    res = reconstruct_scene(
+        opts.checkpoint, opts.scene, opts.output_dir, voxel_size=opts.voxel_size,
+        truncation=opts.truncation, frame_stride=opts.frame_stride, keep_percents=keep,
+        scaling=opts.scaling, eps=opts.eps, max_fuse_depth=opts.max_fuse_depth,
+        batch_size=opts.batch_size, progress=opts.progress)
+    print(res["table"])
+    print(f"wrote {len(res['files'])} files to {res['output_dir']}")
