@@ -40,7 +40,7 @@ import tempfile
 from typing import Dict, Optional, Tuple
 
 import numpy as np
-from skimage import segmentation
+import skimage  # a lazy package: skimage.segmentation loads on first use
 
 METHODS = ("felzenszwalb", "slic")
 CACHE_VERSION = 1
@@ -98,12 +98,14 @@ def compute_superpixels(image: np.ndarray, settings: SuperpixelSettings) -> np.n
     if image.ndim != 3 or image.shape[-1] != 3:
         raise ValueError(f"image must be (H, W, 3) RGB, got shape {image.shape}")
     if settings.method == "felzenszwalb":
-        raw = segmentation.felzenszwalb(image, scale=settings.scale, sigma=settings.sigma,
-                                        min_size=settings.min_size, channel_axis=-1)
+        raw = skimage.segmentation.felzenszwalb(image, scale=settings.scale,
+                                                sigma=settings.sigma,
+                                                min_size=settings.min_size, channel_axis=-1)
     else:
-        raw = segmentation.slic(image, n_segments=settings.n_segments,
-                                compactness=settings.compactness, sigma=settings.slic_sigma,
-                                start_label=0, channel_axis=-1)
+        raw = skimage.segmentation.slic(image, n_segments=settings.n_segments,
+                                        compactness=settings.compactness,
+                                        sigma=settings.slic_sigma, start_label=0,
+                                        channel_axis=-1)
     return relabel_consecutive(raw)
 
 
