@@ -4,7 +4,7 @@
       [--configs monodepth2:1,monodepth2:4,vdn:1 ...] [--skip_batch12]
 
 Per configuration, in a fresh process (so peak RSS is that configuration's): the method from
-`jaxdepth.methods.base.get(cfg)` (ResNet-18 depth and pose nets, frames 0 / -1 / +1,
+`jaxdepth.methods.get(cfg)` (ResNet-18 depth and pose nets, frames 0 / -1 / +1,
 4 scales, Adam), its state from `step.init_state`, the step from `make_train_step` on the
 one-axis data mesh, AOT-compiled on a synthetic batch (random frames; the network and the
 loss cost the same whatever the pixels are). Reported: seconds per step (median, min, max

@@ -20,13 +20,17 @@ Configurations (640x192; `--quick`: 192x64, train_b1 and infer_b1, one repetitio
 Each side runs in its own long-lived process, speaking torch_worker's JSON line protocol:
 this script under jax's interpreter (`--jax_worker`) and benchmarks/torch_worker.py under
 PyTorch's (`--torch_python`, default $JAXDEPTH_TORCH_PYTHON or .venv-torch/bin/python; torch
-with 2 threads). Every configuration is built and warmed up on both sides first (jax
+with 2 threads unless --torch_threads says otherwise). Every configuration is built and warmed up on both sides first (jax
 compiles; 2 untimed calls each), then for each repetition, per configuration, jaxdepth's
 calls run and then PyTorch's, so a drift in machine load hits both. Each repetition starts
 with both processes' fp32 matmul peak (best of 5 2048^3 products) and the load average is
 read before each configuration's pair. Reported per configuration: median / min / max
 seconds per call of each side over all timed calls, the ratio of the medians and the range
-of the per-repetition ratios, the load average and the matmul peaks of the repetitions.
+of the per-repetition ratios, the ratio of the minima, the load average and the matmul peaks
+of the repetitions. On a shared machine the minimum is each side's least disturbed call:
+PyTorch's two OpenMP threads lose far more than XLA's when another process takes a core (a
+barrier per operator), so under load the medians measure that, and the ratio of the minima
+is the nearer to what a quiet machine gives.
 
 Monodepth2 is PyPI's `monodepth2` 1.0.0, installed with `pip install --no-deps` into the
 PyTorch environment by this script when it is missing (with torchvision for that torch and
@@ -66,9 +70,9 @@ CONFIGS = {
 }
 QUICK = ["train_b1", "infer_b1"]
 COLUMNS = ["config", "pytorch_s", "pytorch_min_s", "pytorch_max_s", "jaxdepth_s",
-           "jaxdepth_min_s", "jaxdepth_max_s", "ratio", "ratio_min", "ratio_max", "n",
-           "load_min", "load_max", "jax_matmul_gflops", "torch_matmul_gflops",
-           "jaxdepth_compile_s", "skipped"]
+           "jaxdepth_min_s", "jaxdepth_max_s", "ratio", "ratio_min", "ratio_max",
+           "ratio_of_min", "n", "load_min", "load_max", "jax_matmul_gflops",
+           "torch_matmul_gflops", "jaxdepth_compile_s", "skipped"]
 
 
 # ---------------------------------------------------------------- the jaxdepth side
@@ -293,8 +297,9 @@ def compare(workers, configs, height, width, reps, steps, infer_calls, warmup=2,
 
 def summary_row(name, times, loads, rep_log):
     """One configuration's row: each side's median / min / max over every timed call, the
-    ratio jaxdepth / PyTorch of the medians and the range of the per-repetition ratios (each
-    repetition's two medians, taken back to back), load and matmul-peak ranges."""
+    ratio jaxdepth / PyTorch of the medians, the range of the per-repetition ratios (each
+    repetition's two medians, taken back to back), the ratio of the minima, load and
+    matmul-peak ranges."""
     spec = CONFIGS[name]
     row = {"config": name, "what": spec["what"], "batch": spec["batch"]}
     per_rep = {}
@@ -308,6 +313,7 @@ def summary_row(name, times, loads, rep_log):
     row["ratio"] = row["jaxdepth_s"] / row["pytorch_s"]
     ratios = [j / p for j, p in zip(per_rep["jaxdepth"], per_rep["pytorch"])]
     row["ratio_min"], row["ratio_max"] = min(ratios), max(ratios)
+    row["ratio_of_min"] = row["jaxdepth_min_s"] / row["pytorch_min_s"]
     row["load_min"], row["load_max"] = min(loads), max(loads)
     for side, key in (("jaxdepth", "jax_matmul_gflops"), ("pytorch", "torch_matmul_gflops")):
         peaks = [rep[f"{side}_matmul_gflops"] for rep in rep_log]
@@ -326,12 +332,13 @@ def _range(lo, hi, spec=".3g"):
 
 def markdown_table(rows):
     """The result as a markdown table (seconds per call, ratio > 1: jaxdepth slower)."""
-    lines = ["| work | PyTorch s (min-max) | jaxdepth s (min-max) | jaxdepth / PyTorch "
-             "(per-repetition range) | calls per side | load average | matmul peak "
-             "GFLOP/s, jax / torch |", "|---|---|---|---|---|---|---|"]
+    lines = ["| work | PyTorch s, median (min-max) | jaxdepth s, median (min-max) | "
+             "jaxdepth / PyTorch, medians (per-repetition range) | jaxdepth / PyTorch, minima "
+             "| calls per side | load average | matmul peak GFLOP/s, jax / torch |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "skipped" in r:
-            lines.append(f"| {r['what']} | skipped: {r['skipped']} | | | | | |")
+            lines.append(f"| {r['what']} | skipped: {r['skipped']} | | | | | | |")
             continue
         peaks = (f"{r['jax_matmul_gflops']:.0f} / {r['torch_matmul_gflops']:.0f}"
                  if r.get("jax_matmul_gflops") else "-")
@@ -339,7 +346,7 @@ def markdown_table(rows):
             f"| {r['what']} | {r['pytorch_s']:.3g} ({_range(r['pytorch_min_s'], r['pytorch_max_s'])})"
             f" | {r['jaxdepth_s']:.3g} ({_range(r['jaxdepth_min_s'], r['jaxdepth_max_s'])})"
             f" | {r['ratio']:.2f} ({_range(r['ratio_min'], r['ratio_max'], '.2f')})"
-            f" | {r['n']} | {_range(r['load_min'], r['load_max'], '.1f')} | {peaks} |")
+            f" | {r['ratio_of_min']:.2f} | {r['n']} | {_range(r['load_min'], r['load_max'], '.1f')} | {peaks} |")
     return "\n".join(lines)
 
 

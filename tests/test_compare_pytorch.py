@@ -72,10 +72,11 @@ def test_interleaved_ratios_and_table(fake_workers):
     assert log.read_text().split("\n")[:4] == ["jaxdepth train_b1", "pytorch train_b1",
                                                "jaxdepth infer_b1", "pytorch infer_b1"]
     table = compare_pytorch.markdown_table(result["rows"]).splitlines()
-    assert table[0].startswith("| work | PyTorch s (min-max) | jaxdepth s (min-max) |")
+    assert b1["ratio_of_min"] == 2.0
+    assert table[0].startswith("| work | PyTorch s, median (min-max) | jaxdepth s, median")
     cells = [c.strip() for c in table[2].strip("|").split("|")]
-    assert cells[:5] + cells[6:] == ["Monodepth2 train step, batch 1", "0.5 (0.5)", "1 (1)",
-                                     "2.00 (2.00)", "6", "100 / 100"]
+    assert cells[:6] + cells[7:] == ["Monodepth2 train step, batch 1", "0.5 (0.5)", "1 (1)",
+                                     "2.00 (2.00)", "2.00", "6", "100 / 100"]
     assert any(line.startswith("| Monodepth2 train step, batch 4 | skipped: ")
                for line in table)
 

@@ -26,6 +26,16 @@ from jaxdepth.models.vdn_net import DiscreteDispNet, SelfTeachingNet, VDNNet
 from jaxdepth.objectives import discrete, photometric_uncertainty as pu, self_teaching
 
 
+def _predict_with_log_scale(method, variables, image) -> dict:
+    """Eval outputs of a network whose second head is a log scale (photometric or Laplacian):
+    the scale itself is the uncertainty."""
+    m = method.cfg.model
+    sig, log_scale = method.model.apply(variables, image, train=False,
+                                        method="predict_posterior")
+    disp, depth = geometry.disp_to_depth(sig, m.min_depth, m.max_depth)
+    return {"disp": disp, "depth": depth, "uncertainty": jnp.exp(log_scale)}
+
+
 @register("photometric_uncertainty")
 class PhotometricUncertaintyMethod(Monodepth2Method):
     """Monodepth2 + a learned per-pixel scale on its photometric error (VDN Eq. 3)."""
@@ -39,11 +49,7 @@ class PhotometricUncertaintyMethod(Monodepth2Method):
         return pu.make_objective(cfg)
 
     def _predict_fn(self, variables, image):
-        m = self.cfg.model
-        sig, log_scale = self.model.apply(variables, image, train=False,
-                                          method="predict_posterior")
-        disp, depth = geometry.disp_to_depth(sig, m.min_depth, m.max_depth)
-        return {"disp": disp, "depth": depth, "uncertainty": jnp.exp(log_scale)}
+        return _predict_with_log_scale(self, variables, image)
 
     def _visualize_fn(self, variables, batch):
         sig, log_scale = self.model.apply(variables, batch.images_aug[:, 0], train=False,
@@ -147,11 +153,7 @@ class SelfTeachingMethod(Method):
         return {**state, "params": params, "batch_stats": stats}
 
     def _predict_fn(self, variables, image):
-        m = self.cfg.model
-        sig, log_scale = self.model.apply(variables, image, train=False,
-                                          method="predict_posterior")
-        disp, depth = geometry.disp_to_depth(sig, m.min_depth, m.max_depth)
-        return {"disp": disp, "depth": depth, "uncertainty": jnp.exp(log_scale)}
+        return _predict_with_log_scale(self, variables, image)
 
     def _visualize_fn(self, variables, batch):
         out = self.model.apply(variables, batch, train=False)
