@@ -76,3 +76,21 @@ def test_loop_switches_after_the_warmup(tmp_path):
     frac = _scalars(tmp_path / "run", "train/automask_fraction")
     assert [frac[s] for s in range(1, steps_per_epoch + 1)] == [1.0] * steps_per_epoch
     assert frac[steps_per_epoch + 1] < 1.0
+
+
+def test_the_step_compiled_ahead_gives_the_numbers_of_the_jitted_step(tmp_path, capsys):
+    """The automask phase's step compiles in a background thread during the warm-up. A run
+    resumed at the switch compiles it there, in the jitted call: the losses after the switch
+    agree bit for bit, and the full run says where its step was compiled."""
+    from jaxdepth.training.loop import train
+
+    data = make_dataset(tmp_path / "data")
+    spe = len(open(data / "splits" / "train_files.txt").readlines()) // 2
+    cfg = tiny_config(data, tmp_path / "full", loss=dict(automask_warmup_epochs=1),
+                      optim=dict(max_steps=spe + 2), run=dict(checkpoint_every=spe))
+    full = [loss for _, loss in train(cfg)["history"]]
+    assert f"step {spe + 1}: automask on: compiling its train step (" in capsys.readouterr().out
+    part = replace(cfg, run=dict(run_dir=str(tmp_path / "part")), optim=dict(max_steps=spe))
+    assert [loss for _, loss in train(part)["history"]] == full[:spe]
+    resumed = train(replace(part, run=dict(resume=True), optim=dict(max_steps=spe + 2)))
+    assert [loss for _, loss in resumed["history"]] == full[spe:]

@@ -35,7 +35,9 @@ def run_header(cfg, *, split_path: str, samples: int, steps_per_epoch: int, tota
     if len(phases) > 1:
         lines.append("  phases:  " + "; ".join(f"from step {first + 1}: {label}"
                                                 for first, label in phases)
-                     + " (each compiles its own train step)")
+                     + " (each compiles its own train step"
+                     + (", the later ones in the background while the first trains)"
+                        if process_count == 1 else ")"))
     if process_count > 1 and cfg.run.val_every:
         lines.append("  validation: off with several processes (--val_every is ignored, no best/ "
                      "checkpoint); evaluate the checkpoints with bin/evaluate.py")

@@ -7,11 +7,13 @@ the last good checkpoint, logs scalars and pictures to tensorboard, validates ev
 from __future__ import annotations
 
 import bisect
+import concurrent.futures
 import json
 import math
 import os
 import socket
 import sys
+import threading
 import time
 
 import jax
@@ -67,6 +69,40 @@ def compile_together(fn, args, name: str):
     distributed.global_state.client.wait_at_barrier(
         f"jaxdepth_compiled_{name}", timeout_in_ms=COMPILE_BARRIER_TIMEOUT_S * 1000)
     return compiled
+
+
+def abstract_args(tree):
+    """Shapes, dtypes and shardings of a pytree of arrays: what `lower` needs, so that a compile
+    in another thread never reads the (donated) buffers themselves."""
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding),
+                        tree)
+
+
+def compile_ahead(phase_fns, phases, args):
+    """Starts compiling the train steps of `phases` (indices into `phase_fns`, in order) in a
+    background thread while the current phase trains; -> {phase: future of its compiled step}.
+    A compiled step is the executable a call of the jitted function builds (the same program),
+    so the numbers do not change; only the wait at the phase switch shrinks. The thread is a
+    daemon: a run that stops early does not wait for a compile it will not use."""
+    futures = {p: concurrent.futures.Future() for p in phases}
+
+    def run():
+        for p in phases:
+            try:
+                futures[p].set_result(phase_fns[p].lower(*args).compile())
+            except Exception as err:   # re-raised by .result() at the phase switch
+                futures[p].set_exception(err)
+
+    threading.Thread(target=run, name="jaxdepth-compile-ahead", daemon=True).start()
+    return futures
+
+
+def _ahead_state(future, since: int) -> str:
+    if future is None:
+        return "..."
+    if future.done():
+        return f"(done in the background from step {since})"
+    return f"(in the background since step {since}) ..."
 
 
 def check_coordinator_port(address: str):
@@ -377,6 +413,9 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
     # phase in this process) restarts the clock instead.
     last_metrics, t_last, n_last = {}, time.time(), 0
     compiled, collapsed = set(), False
+    # Single process: once the first step has run, the later phases' steps compile in a
+    # thread while this phase trains (several processes compile each at its switch, together).
+    ahead, ahead_from = {}, 0
     history = []  # (step, loss) of this process's run, for callers and tests
     step = start_step
     checkpointer = logger = None  # created by commit_run_dir
@@ -393,9 +432,11 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                     bar.set_description_str(f"train: compiling ({labels[phase]})")
                     if is_main and step > start_step:  # the header announced the first one
                         _say(bar, f"step {step + 1}: {labels[phase]}: compiling its train step "
-                                  "...")
+                                  + _ahead_state(ahead.get(phase), ahead_from))
                 device_batch = step_lib.put_batch(batch, mesh)
-                if compiling:
+                if compiling and phase in ahead:
+                    fn = phase_fns[phase] = ahead.pop(phase).result()
+                elif compiling:
                     fn = phase_fns[phase] = compile_together(fn, (state, device_batch, key),
                                                              f"phase{phase}")
                 state, metrics = fn(state, device_batch, key)
@@ -406,6 +447,13 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                 check_step_finite(metrics, step, checkpointer)
                 if compiling:
                     compiled.add(phase)
+                    later = [p for p in range(phase + 1, len(phase_starts))
+                             if p not in compiled and p not in ahead
+                             and phase_starts[p] < total_steps]
+                    if later and not ahead and jax.process_count() == 1:
+                        ahead = compile_ahead(phase_fns, later,
+                                              abstract_args((state, device_batch, key)))
+                        ahead_from = step
                     bar.set_description_str("train" + (" [depth collapsed]" if collapsed else ""))
                     if is_main:
                         _say(bar, f"step {step}: compiled and ran in "
