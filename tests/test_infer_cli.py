@@ -131,3 +131,53 @@ def test_evaluate_names_the_checkpoint_step_beside_external_disparities(vdn_run,
     assert f"evaluated: disparities {saved}" in res.stdout
     rows = json.loads((tmp_path / "both.json").read_text())
     assert rows["model (median scaling)"] == rows["ext_disp (median scaling)"]
+
+
+def test_posterior_stats_against_a_brute_force_count():
+    from jaxdepth.evaluation import posterior
+
+    low, high = 0.01, 10.0
+    rng = np.random.default_rng(0)
+    loc = rng.uniform(low, high, (3, 4, 5))
+    loc[0] = low                      # image 0: every pixel at the far bound (std 0)
+    loc[1, 0, :2] = high              # two pixels at the near bound
+    scale = rng.uniform(0.01, 1.0, (3, 4, 5))
+    scale[2, 1, 1] = 3.0              # one pixel at the scale's ceiling
+    stats = posterior.posterior_stats(loc, scale, low, high)
+    n = loc.size
+    assert stats["loc_at_far"] == sum(v <= low * 1.01 for v in loc.ravel()) / n
+    near = sum(v >= high * 0.99 for v in loc.ravel())
+    assert near >= 2 and stats["loc_at_near"] == near / n
+    assert stats["scale_at_ceiling"] == 1 / n
+    assert stats["scale_at_floor"] == 0.0
+    stds = [float(np.std(loc[i])) for i in range(3)]   # image 0 has no spread
+    assert min(stds) == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(stats["loc_std_per_image"],
+                               np.quantile(stds, posterior.QUANTILES), atol=1e-12)
+    assert stats["loc_quantiles"][3] == pytest.approx(float(np.median(loc)))
+    # the logit inverts the sigmoid of the scaled disparity; saturated values clip at ~16
+    logit = posterior.location_logits(loc[2], low, high)
+    np.testing.assert_allclose(low + (high - low) / (1 + np.exp(-logit)), loc[2], rtol=1e-9)
+    assert abs(posterior.location_logits(np.array([low]), low, high)[0]) > 15
+
+
+def test_probe_posterior_cli_reports_the_split_and_the_pseudo_images(vdn_run, tmp_path):
+    root, run = vdn_run
+    out = tmp_path / "probe.json"
+    res = subprocess.run([PY, "bin/probe_posterior.py", f"--checkpoint={run}",
+                          f"--data_path={root}", f"--split_file={root}/splits/test_files.txt",
+                          "--max_images=3", f"--output={out}"], capture_output=True, text=True,
+                         cwd=REPO, env=subprocess_env(), timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "split (3 images)" in res.stdout and "pseudo_inputs (2 images)" in res.stdout
+    probe = json.loads(out.read_text())
+    assert probe["prior"] == "vamp" and probe["split"]["images"] == 3
+    q = probe["split"]["loc_quantiles"]
+    assert probe["low"] <= q[0] <= q[-1] <= probe["high"] and q == sorted(q)
+    # an untrained network: mu spread inside the range, not pinned at a bound
+    assert probe["split"]["loc_at_far"] < 0.5 and probe["split"]["loc_at_near"] < 0.5
+    bad = subprocess.run([PY, "bin/probe_posterior.py", f"--checkpoint={run}",
+                          f"--data_path={root}", "--split_file=/nonexistent.txt"],
+                         capture_output=True, text=True, cwd=REPO, env=subprocess_env(),
+                         timeout=300)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr

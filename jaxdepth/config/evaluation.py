@@ -245,6 +245,21 @@ class InferFlags:
 
 
 @dataclass(frozen=True)
+class ProbePosteriorFlags:
+    """bin/probe_posterior.py: the VDN checkpoint and the images to probe it on."""
+    checkpoint: Optional[str] = setting(None, "VDN run directory or checkpoint folder.",
+                                        required=True)
+    data_path: Optional[str] = setting(None, "KITTI raw root (or synthetic data root).",
+                                       required=True)
+    split_file: Optional[str] = setting(None, "Split file whose target frames are probed.",
+                                        required=True)
+    max_images: int = setting(64, "Probe the first this many images of the split.")
+    batch_size: int = setting(4, "Prediction batch size.")
+    img_ext: str = setting("", "Image extension (default: detected).")
+    output: str = setting("", "Also write the probe as JSON here.")
+
+
+@dataclass(frozen=True)
 class ReconstructFlags:
     """bin/reconstruct.py: the checkpoint, the ScanNet scene, fusion and scoring."""
     checkpoint: Optional[str] = setting(None, "Run directory or checkpoint folder.",

@@ -8,15 +8,16 @@ import json
 import os
 from typing import Sequence
 
-from jaxdepth.config import Config, require_writable
+from jaxdepth.config import Config, ConfigError, require_writable
 from jaxdepth.config.evaluation import (EvaluateFlags, EvaluatePoseFlags, InferFlags,
-                                        ReconstructFlags)
+                                        ProbePosteriorFlags, ReconstructFlags)
 from jaxdepth.data.io import atomic_open
 from jaxdepth.data.splits import EIGEN_TO_BENCHMARK_IDS, shipped_split_file, splits_dir
 from jaxdepth.evaluation.depth import (DepthEvaluation, benchmark_predictions,
                                        evaluate_after_training, evaluate_checkpoint)
 from jaxdepth.evaluation.infer import infer as infer_images, list_images
 from jaxdepth.evaluation.pose import evaluate_pose_checkpoint
+from jaxdepth.evaluation.posterior import format_probe, probe_checkpoint
 from jaxdepth.evaluation.reconstruct import reconstruct_scene
 from jaxdepth.training import loop
 
@@ -121,3 +122,18 @@ def reconstruct(opts: ReconstructFlags) -> None:
         batch_size=opts.batch_size, progress=opts.progress)
     print(res["table"])
     print(f"wrote {len(res['files'])} files to {res['output_dir']}")
+
+
+def probe_posterior(opts: ProbePosteriorFlags) -> None:
+    """bin/probe_posterior.py: the table of where a VDN's posterior sits, and --output JSON."""
+    if opts.max_images < 1:
+        raise ConfigError(f"--max_images={opts.max_images}: must be >= 1")
+    require_writable("output", opts.output)
+    result = probe_checkpoint(opts.checkpoint, opts.data_path, opts.split_file,
+                              max_images=opts.max_images, batch_size=opts.batch_size,
+                              img_ext=opts.img_ext)
+    print(format_probe(result))
+    if opts.output:
+        _write_json(opts.output, result)
+        print(f"wrote {opts.output}")
+

@@ -1,0 +1,114 @@
+"""The posterior probe of a VDN checkpoint (bin/probe_posterior.py): where the location mu and
+the scale sigma of its truncated-normal disparity posterior sit, on the images of a split and
+on the VampPrior's pseudo-images.
+
+A collapsed VDN looks healthy in its loss curve. Its location logits saturate (mu pinned at
+1 / max_depth or 1 / min_depth, no photometric gradient through the sigmoid), the depth moves
+into sigma, and the depth mode then sits at a bound. The probe shows it: quantiles of mu, sigma
+and the location head's logit, the fraction of pixels at each bound of the disparity range and
+at the scale clip, and the per-image spread of mu (0 for one depth everywhere).
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import numpy as np
+
+from jaxdepth.config import ConfigError
+from jaxdepth.evaluation.loader import eval_loader
+from jaxdepth.evaluation.model import load_checkpoint
+from jaxdepth.models.outputs import SCALE_MAX, SCALE_MIN
+from jaxdepth.objectives.vdn import disparity_bounds
+from jaxdepth.training.collapse import BOUND_TOL
+
+QUANTILES = (0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
+# a sigmoid output this close to 0 or 1 has a logit beyond +-16: no gradient to speak of
+_LOGIT_CLIP = 1e-7
+
+
+def location_logits(loc: np.ndarray, low: float, high: float) -> np.ndarray:
+    """The location head's pre-sigmoid output for scaled disparities loc in [low, high]
+    (loc = low + (high - low) sigmoid(logit)); saturated values clip to about +-16."""
+    s = np.clip((np.asarray(loc, np.float64) - low) / (high - low), _LOGIT_CLIP, 1 - _LOGIT_CLIP)
+    return np.log(s) - np.log1p(-s)
+
+
+def posterior_stats(loc: np.ndarray, scale: np.ndarray, low: float, high: float,
+                    tol: float = BOUND_TOL) -> Dict:
+    """loc, scale: (N, H, W) posterior location (scaled disparity) and scale of N images ->
+    quantiles (`QUANTILES`) of loc, scale and the location logit; the fractions of pixels with
+    loc within `tol` (relative) of the lower bound 1 / max_depth ('loc_at_far') or the upper
+    bound 1 / min_depth ('loc_at_near'), and with the scale at its clip; the quantiles over
+    images of each image's std of loc and of log(loc)."""
+    loc = np.asarray(loc, np.float64)
+    scale = np.asarray(scale, np.float64)
+    flat = loc.reshape(len(loc), -1)
+    return {
+        "images": int(len(loc)),
+        "loc_quantiles": np.quantile(loc, QUANTILES).tolist(),
+        "scale_quantiles": np.quantile(scale, QUANTILES).tolist(),
+        "logit_quantiles": np.quantile(location_logits(loc, low, high), QUANTILES).tolist(),
+        "loc_at_far": float(np.mean(loc <= low * (1 + tol))),
+        "loc_at_near": float(np.mean(loc >= high * (1 - tol))),
+        "scale_at_floor": float(np.mean(scale <= SCALE_MIN * (1 + tol))),
+        "scale_at_ceiling": float(np.mean(scale >= SCALE_MAX * (1 - tol))),
+        "loc_std_per_image": np.quantile(flat.std(axis=1), QUANTILES).tolist(),
+        "log_loc_std_per_image": np.quantile(np.log(flat).std(axis=1), QUANTILES).tolist(),
+    }
+
+
+def probe_checkpoint(checkpoint: str, data_path: str, split_file: str, *,
+                     max_images: int = 64, batch_size: int = 4, img_ext: str = "",
+                     num_threads: int = 2) -> Dict:
+    """`posterior_stats` of a VDN checkpoint on the first `max_images` images of a split
+    ('split'), and with the VampPrior on its pseudo-images ('pseudo_inputs')."""
+    cfg, method, variables = load_checkpoint(checkpoint)
+    if cfg.loss.method != "vdn":
+        raise ConfigError(f"--checkpoint={checkpoint}: a {cfg.loss.method} run; the posterior "
+                          "probe reads the truncated-normal posterior of --method=vdn")
+    low, high = disparity_bounds(cfg.model.min_depth, cfg.model.max_depth)
+    locs, scales = [], []
+    loader = eval_loader(data_path, (cfg.data.height, cfg.data.width), split_file,
+                         batch_size=batch_size, num_threads=num_threads, method=method,
+                         img_ext=img_ext)
+    for batch in loader.epoch(0):
+        out = method.predict(variables, batch.images[:, 0])
+        locs.extend(out["loc"][..., 0])
+        scales.extend(out["scale"][..., 0])
+        if len(locs) >= max_images:
+            break
+    result = {"checkpoint": checkpoint, "prior": cfg.vdn.prior, "low": low, "high": high,
+              "split": posterior_stats(np.stack(locs[:max_images]),
+                                       np.stack(scales[:max_images]), low, high)}
+    pseudo = pseudo_images(variables)
+    if pseudo is not None:
+        out = method.predict(variables, pseudo)
+        result["pseudo_inputs"] = posterior_stats(out["loc"][..., 0], out["scale"][..., 0],
+                                                  low, high)
+    return result
+
+
+def pseudo_images(variables) -> Optional[np.ndarray]:
+    """The VampPrior's (K, H, W, 3) pseudo-images of a VDN's variables (None: fixed prior)."""
+    images = variables["params"].get("pseudo_inputs", {}).get("images")
+    return None if images is None else np.asarray(images)
+
+
+def format_probe(result: Dict) -> str:
+    """The probe as a table: one row per quantity, one column per quantile."""
+    head = "".join(f"{f'q{round(100 * q)}':>10s}" for q in QUANTILES)
+    lines = [f"posterior probe of {result['checkpoint']} (--prior={result['prior']}, scaled "
+             f"disparity range {result['low']:.4g} .. {result['high']:.4g})"]
+    for part in ("split", "pseudo_inputs"):
+        stats = result.get(part)
+        if stats is None:
+            continue
+        lines.append(f"{part + ' (' + str(stats['images']) + ' images)':<36s}{head}")
+        for name in ("loc", "scale", "logit", "loc_std_per_image", "log_loc_std_per_image"):
+            key = name if name.endswith("per_image") else f"{name}_quantiles"
+            lines.append(f"  {name:<34s}" + "".join(f"{v:10.4g}" for v in stats[key]))
+        lines.append(f"  pixels at the far bound {stats['loc_at_far']:.1%}, at the near bound "
+                     f"{stats['loc_at_near']:.1%}; scale at its floor "
+                     f"{stats['scale_at_floor']:.1%}, at its ceiling "
+                     f"{stats['scale_at_ceiling']:.1%}")
+    return "\n".join(lines)
