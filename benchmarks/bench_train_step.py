@@ -99,6 +99,31 @@ def filled_state(model, optimizer, batch, mesh):
             "step": jax.device_put(jnp.zeros((), jnp.int32), repl)}
 
 
+def compiled_step_call(cfg):
+    """(one_step, compiled, compile info): the method's train step compiled for a filled state,
+    one device-resident synthetic batch and a fixed key; each one_step() runs it once, carrying
+    the state, and returns the metrics (what profile_step.py and compare_pytorch.py time)."""
+    import jax
+
+    from jaxdepth.training import step
+    from jaxdepth import methods
+
+    method = methods.get(cfg)
+    optimizer, _ = methods.make_optimizer(cfg, steps_per_epoch=1000)
+    mesh = step.make_mesh()
+    batch = step.put_batch(synthetic_batch(cfg), mesh)
+    key = jax.random.key(0)
+    holder = {"state": filled_state(method.model, optimizer, batch, mesh)}
+    train_step = step.make_train_step(method.model, method.objective, optimizer, mesh)
+    compiled, info = common.compile_timed(train_step, holder["state"], batch, key)
+
+    def one_step():
+        holder["state"], metrics = compiled(holder["state"], batch, key)
+        return metrics
+
+    return one_step, compiled, info
+
+
 def child(args):
     common.setup_jax()
     import jax

@@ -123,29 +123,14 @@ def _jax_train_step(kind, batch_size, height, width, samples):
     """(call, compile info) of one jitted train step on a synthetic batch, state carried
     from call to call: monodepth2, or VDN with `samples` samples, the fixed prior and
     --sample_batch 1."""
-    import jax
-
     import bench_train_step
-    from jaxdepth import config, methods
-    from jaxdepth.training import step
+    from jaxdepth import config
 
     label = "monodepth2" if kind == "train" else "vdn_fixed_remat"
     cfg = bench_train_step.make_config(label, batch_size, height, width)
     if kind == "vdn":
         cfg = config.validate(config.replace(cfg, vdn=dict(num_samples=int(samples))))
-    method = methods.get(cfg)
-    optimizer, _ = method.make_optimizer(cfg, steps_per_epoch=1000)
-    mesh = step.make_mesh()
-    batch = step.put_batch(bench_train_step.synthetic_batch(cfg), mesh)
-    key = jax.random.key(0)
-    holder = {"state": bench_train_step.filled_state(method.model, optimizer, batch, mesh)}
-    train_step = step.make_train_step(method.model, method.objective, optimizer, mesh)
-    compiled, info = common.compile_timed(train_step, holder["state"], batch, key)
-
-    def call():
-        holder["state"], metrics = compiled(holder["state"], batch, key)
-        return metrics
-
+    call, _, info = bench_train_step.compiled_step_call(cfg)
     return call, info
 
 

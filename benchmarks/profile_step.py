@@ -280,25 +280,9 @@ def child(args):
     if args.config.startswith("infer:"):
         return child_infer(args)
     common.setup_jax()
-    import jax
-
-    from jaxdepth.training import step
-    from jaxdepth import methods
-
     label, batch_size = args.config.split(":")
     cfg = bts.make_config(label, int(batch_size), args.height, args.width)
-    method = methods.get(cfg)
-    optimizer, _ = methods.make_optimizer(cfg, steps_per_epoch=1000)
-    mesh = step.make_mesh()
-    batch = step.put_batch(bts.synthetic_batch(cfg), mesh)
-    key = jax.random.key(0)
-    holder = {"state": bts.filled_state(method.model, optimizer, batch, mesh)}
-    train_step = step.make_train_step(method.model, method.objective, optimizer, mesh)
-    compiled, info = common.compile_timed(train_step, holder["state"], batch, key)
-
-    def one_step():
-        holder["state"], metrics = compiled(holder["state"], batch, key)
-        return metrics
+    one_step, compiled, info = bts.compiled_step_call(cfg)
 
     untraced = common.time_calls(one_step, warmup=2, repeats=args.steps, budget_s=1e9)
     trace_dir = os.path.join(args.trace_dir, args.config.replace(":", "_b"))

@@ -448,8 +448,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                 if compiling:
                     compiled.add(phase)
                     later = [p for p in range(phase + 1, len(phase_starts))
-                             if p not in compiled and p not in ahead
-                             and phase_starts[p] < total_steps]
+                             if p not in compiled and phase_starts[p] < total_steps]
                     if later and not ahead and jax.process_count() == 1:
                         ahead = compile_ahead(phase_fns, later,
                                               abstract_args((state, device_batch, key)))
