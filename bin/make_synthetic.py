@@ -5,7 +5,8 @@ ScanNet SensReader export layout (colour, depth in mm, poses, intrinsics, GT mes
     python bin/make_synthetic.py --out data/synthetic_kitti --kind driving \
         --num_sequences 6 --frames 40 --width 640 --height 192 --seed 0 [--jpg] [--right_camera]
     python bin/make_synthetic.py --out data/synthetic_scannet --kind indoor \
-        [--num_sequences 6 --frames 120 --width 384 --height 256 --val_sequences 2]
+        [--num_sequences 6 --frames 120 --width 384 --height 256 --val_sequences 2] \
+        [--room_style ambiguous]
 
 `--kind scannet` is the same as `--kind indoor`. For indoor data, unset --num_sequences,
 --frames, --width, --height and --val_sequences take the indoor defaults shown above.
@@ -25,14 +26,18 @@ def main(argv):
     opts = make_synthetic_from_flags()
     if opts.indoor:
         settings = dict({k: getattr(opts, k) for k in INDOOR_DEFAULTS}, seed=opts.seed)
+        if opts.room_style != "plain":     # plain rooms keep the manifest they always had
+            settings["room_style"] = opts.room_style
         synthetic.prepare_output_dir(opts.out, "indoor", settings, opts.overwrite)
         synthetic.write_manifest(opts.out, "indoor", settings, complete=False)
-        print(f"generating {opts.num_sequences} rooms x {opts.frames} frames at "
+        style = "" if opts.room_style == "plain" else f"{opts.room_style} "
+        print(f"generating {opts.num_sequences} {style}rooms x {opts.frames} frames at "
               f"{opts.width}x{opts.height} in {opts.out} ...", flush=True)
         summary = synthetic_scannet.write_indoor_dataset(
             opts.out, num_scenes=opts.num_sequences, frames_per_scene=opts.frames,
             width=opts.width, height=opts.height, seed=opts.seed,
-            val_scenes=opts.val_sequences, progress=opts.progress)
+            val_scenes=opts.val_sequences, room_style=opts.room_style,
+            progress=opts.progress)
         synthetic.write_manifest(opts.out, "indoor", settings, complete=True)
         print(f"wrote {len(summary['scenes'])} rooms x {opts.frames} frames to "
               f"{summary['out_dir']}; scene lists {summary['splits']}; "

@@ -26,6 +26,9 @@ METHODS = ("monodepth2", "vdn", "photometric_uncertainty", "discrete", "self_tea
 GT_POSE_METHODS = ("monodepth2", "vdn")
 # --sampling values: the keys of `jaxdepth.geometry.SAMPLING` (kept jax-free here).
 SAMPLING_MODES = ("centers", "monodepth2_torch13")
+# --synthetic_room_style values: `jaxdepth.data.synthetic.indoor.ROOM_STYLES` (kept free of
+# the generator's imports here).
+ROOM_STYLES = ("plain", "ambiguous")
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,10 @@ class DataConfig:
     synthetic_frames: int = setting(60, "synthetic data: frames per sequence")
     synthetic_width: int = setting(640, "synthetic data: rendered width")
     synthetic_height: int = setting(192, "synthetic data: rendered height")
+    synthetic_room_style: str = setting(
+        "plain", "synthetic indoor rooms (--dataset=synthetic_scannet): plain | ambiguous "
+        "(adds blank structure that is not a planar continuation of its surroundings: door "
+        "recesses, boxes of the wall's colour, pillars, dark corners)", choices=ROOM_STYLES)
 
     def validate(self, cfg: Config) -> None:
         """Image size and frames."""
@@ -82,6 +89,10 @@ class DataConfig:
         """The dataset, and the frames its protocol allows."""
         if self.dataset not in DATASETS:
             raise ConfigError(f"--dataset={self.dataset}: unknown ({', '.join(DATASETS)})")
+        if self.synthetic_room_style != "plain" and self.dataset != "synthetic_scannet":
+            raise ConfigError(f"--synthetic_room_style={self.synthetic_room_style}: a style of "
+                              "the synthetic indoor rooms (--dataset=synthetic_scannet), not of "
+                              f"--dataset={self.dataset}")
         if self.dataset in SCANNET_DATASETS and not set(self.frame_ids) <= {0, -1, 1}:
             raise ConfigError(f"--frame_ids={','.join(map(str, self.frame_ids))}: the ScanNet "
                               "protocol has one source before and one after the target (0,-1,1)")

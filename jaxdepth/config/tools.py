@@ -11,6 +11,7 @@ from typing import Optional
 from jaxdepth.config.errors import ConfigError
 from jaxdepth.config.fields import setting
 from jaxdepth.config.flags import FLAGS, from_flags
+from jaxdepth.config.sections import ROOM_STYLES
 from jaxdepth.data import superpixels as sp
 
 
@@ -38,6 +39,10 @@ class MakeSyntheticFlags:
     val_sequences: int = setting(1, "Drives (indoor: rooms, default 2) held out for "
                                  "validation.")
     test_sequences: int = setting(1, "Drives held out for testing (driving only).")
+    room_style: str = setting("plain", "Indoor rooms: plain, or ambiguous (adds blank "
+                              "structure that is not a planar continuation of its "
+                              "surroundings: door recesses, boxes of the wall's colour, "
+                              "pillars, dark corners).", choices=ROOM_STYLES)
     progress: bool = setting(True, "Show a progress bar.")
     overwrite: bool = setting(False, "Replace a synthetic dataset with other settings in --out "
                               "(a folder holding anything else is always refused).")
@@ -58,6 +63,9 @@ def make_synthetic_from_flags(fl=FLAGS) -> MakeSyntheticFlags:
     `INDOOR_DEFAULTS` (their flag defaults are the driving data's)."""
     opts = from_flags(MakeSyntheticFlags, fl)
     if not opts.indoor:
+        if opts.room_style != "plain":
+            raise ConfigError(f"--room_style={opts.room_style}: a style of the indoor rooms "
+                              f"(--kind indoor), not of --kind {opts.kind}")
         return opts
     return dataclasses.replace(opts, **{name: value for name, value in INDOOR_DEFAULTS.items()
                                         if not fl[name].present})

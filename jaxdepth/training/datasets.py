@@ -44,7 +44,8 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
         synthetic_scannet.write_indoor_dataset(
             root, num_scenes=n, frames_per_scene=cfg.data.synthetic_frames,
             width=cfg.data.synthetic_width, height=cfg.data.synthetic_height,
-            seed=cfg.run.seed, val_scenes=max(1, n // 3), progress=progress)
+            seed=cfg.run.seed, val_scenes=max(1, n // 3),
+            room_style=cfg.data.synthetic_room_style, progress=progress)
         return root
     if os.path.isfile(os.path.join(root, "splits", "train_files.txt")):
         return root

@@ -25,6 +25,47 @@ vh_clean_2 meshes are reconstructions from the scan, so they hold only observed 
 the depth of every frame, back-projected with its pose, lies on it up to the 1 mm
 quantisation of the PNG. World frame: z up, floor z = 0, room interior [0, L] x [0, W] x
 [0, Hc].
+
+Room styles (`ROOM_STYLES`, the `room_style` argument of `build_room`, `write_scene` and
+`write_indoor_dataset`): "plain", the default, writes the rooms above, byte for byte the
+files written before the styles existed (the README's indoor table was measured on them);
+"ambiguous" adds textureless structure that is not a planar continuation of its
+surroundings (`ambiguous.Piece`).
+
+In a plain room the textureless surfaces are planar continuations of what surrounds them
+(a blank wall, the ceiling): smoothness fills them in correctly from their edges, so the
+errors of photometric depth lie elsewhere. Real rooms also hold blank surfaces whose depth
+the image does not tell: a cabinet painted like the wall behind it, a pillar, a door set
+back in its frame, a dim corner. The ambiguous style paints the walls and adds such pieces,
+their sizes and places drawn from the seed, so that photometric ambiguity produces real
+depth errors there: where uncertainty should mark that photometry cannot decide (VDN's
+claim: masking uncertain pixels before TSDF fusion raises reconstruction precision).
+
+- Every wall but a brick feature wall is painted textureless, each in its own colour (the
+  plain room paints one or two and wallpapers the others).
+- Up to two door recesses in a textureless wall: the wall around the door thickened by
+  8-22 cm up to the ceiling, in the wall's own look; the leaf 2 cm proud of the wall, its
+  colour 2-5 % off the wall's.
+- Up to three blank boxes against a textureless wall, 2-5 % off its colour: a low sofa or
+  sideboard (0.45-0.9 m high) or a tall cabinet (1.2-2 m).
+- Up to two dark corners: both walls panelled dark (albedo about 0.1-0.18) from the floor
+  to 1.2 m or more, and a dark armchair or cabinet in the corner 3-8 % off the panels (the
+  renderer casts no shadows, so a dim corner is a low albedo here).
+- Up to two floor-to-ceiling pillars (30-55 cm square) by a textureless wall, 2-5 % off
+  its colour: the first free-standing 25-60 cm from the wall (the wall shows behind it), the
+  second free-standing or engaged in the wall.
+
+Physical plausibility alone sets these ranges: nothing is placed with the camera or any
+method in mind, and a piece that finds no free place is left out. 2-5 % of a wall's albedo
+is a few grey levels of the 8-bit image, so a boundary between faces of one orientation is
+barely visible; faces of different orientation still differ in shading, as in a real room.
+Every piece is a furniture box, so the ground-truth mesh holds it and the camera keeps its
+0.45 m from it, pillars included. The pieces are drawn from a generator spawned off the
+room's (`Generator.spawn` does not advance it), and painting a wall takes the draws its
+wallpaper took: an ambiguous room's furniture, posters and camera path (unless a piece
+blocks it) are those of the plain room of the same seed, so the two styles form matched
+pairs. Indoor scenes write no material ids (every surface renders as material 0), so the
+pieces have none either.
 """
 from __future__ import annotations
 
@@ -36,9 +77,11 @@ import numpy as np
 import tqdm
 import trimesh
 
+from jaxdepth.data.synthetic import ambiguous
 from jaxdepth.data.synthetic import kitti_files as kf
 from jaxdepth.data.synthetic import render as sr
 from jaxdepth.data.synthetic import textures as tx
+from jaxdepth.data.synthetic import walls as wl
 from jaxdepth.data.scannet import select_sources
 from jaxdepth.data.synthetic.street import _Looks
 
@@ -50,6 +93,7 @@ WALL_COLOURS = ((0.85, 0.82, 0.74), (0.74, 0.8, 0.84), (0.86, 0.76, 0.68), (0.78
                 (0.9, 0.88, 0.84))
 WOOD = ((0.55, 0.38, 0.22), (0.68, 0.5, 0.32), (0.42, 0.28, 0.18), (0.75, 0.62, 0.45))
 FABRIC = ((0.35, 0.4, 0.55), (0.6, 0.3, 0.28), (0.45, 0.5, 0.4), (0.7, 0.68, 0.6))
+ROOM_STYLES = ("plain", "ambiguous")
 
 
 def intrinsics(width: int, height: int) -> np.ndarray:
@@ -78,30 +122,22 @@ class _Room:
 
 def _wall_spot(rng, size, depth, width, used):
     """A free place along a wall for a piece `width` wide and `depth` deep: returns
-    (lo_xy, hi_xy), or None. Walls: 0 y=0, 1 y=W, 2 x=0, 3 x=L; keeps 0.2 m to corners and
-    out of the intervals already `used` on that wall."""
-    L, W = size[:2]
-    for _ in range(20):
-        wall = int(rng.integers(4))
-        span = L if wall < 2 else W
-        if width > span - 0.4:
-            continue
-        a = rng.uniform(0.2, span - 0.2 - width)
-        if any(a < u1 + 0.1 and a + width > u0 - 0.1 for u0, u1 in used[wall]):
-            continue
-        used[wall].append((a, a + width))
-        if wall == 0:
-            return (a, 0.0), (a + width, depth)
-        if wall == 1:
-            return (a, W - depth), (a + width, W)
-        if wall == 2:
-            return (0.0, a), (depth, a + width)
-        return (L - depth, a), (L, a + width)
-    return None
+    (lo_xy, hi_xy), or None (`walls.wall_slot` on any wall)."""
+    slot = wl.wall_slot(rng, size, width, used)
+    if slot is None:
+        return None
+    wall, a = slot
+    lo, hi = wl.wall_box(size, wall, a, a + width, 0.0, depth, 0.0, 0.0)
+    return tuple(lo[:2]), tuple(hi[:2])
 
 
-def build_room(rng, atlas: tx.TextureAtlas):
-    """-> (Scene, room size (3,), furniture boxes [(lo, hi)]), deterministic from rng."""
+def build_room(rng, atlas: tx.TextureAtlas, room_style: str = "plain"):
+    """-> (Scene, room size (3,), furniture boxes [(lo, hi)], pieces [ambiguous.Piece]),
+    deterministic from rng. room_style: one of `ROOM_STYLES`; "ambiguous" paints the walls
+    and adds `ambiguous.add_pieces` to the plain room (whose boxes end the furniture list);
+    "plain" has no pieces."""
+    if room_style not in ROOM_STYLES:
+        raise ValueError(f"room_style={room_style!r}: expected one of {ROOM_STYLES}")
     size = np.array([rng.uniform(4.2, 5.6), rng.uniform(3.6, 4.6), rng.uniform(2.5, 2.9)])
     L, W, H = size
     room = _Room(rng, atlas)
@@ -110,17 +146,22 @@ def build_room(rng, atlas: tx.TextureAtlas):
     slabs = [((0, -s, 0), (L, 0, H)), ((0, W, 0), (L, W + s, H)),
              ((-s, 0, 0), (0, W, H)), ((L, 0, 0), (L + s, W, H))]
     brick = int(rng.integers(4)) if rng.random() < 0.4 else -1    # one feature wall
+    blank_walls, wall_colours = {}, []   # textureless walls: wall -> (colour, look)
     for k, (lo, hi) in enumerate(slabs):
         colour = WALL_COLOURS[rng.integers(len(WALL_COLOURS))]
-        if k in blank:      # textureless: the ambiguous case for photometric depth
+        # Textureless: the ambiguous case for photometric depth. The ambiguous style paints
+        # the wallpapered walls too (the same number of draws: the plain room's stay).
+        if k in blank or (room_style == "ambiguous" and k != brick):
             look = room.tiled("noise_smooth", 12.0, colour, 0.03)
+            blank_walls[k] = (colour, look)
         elif k == brick:
-            look = room.tiled("brick", 1.6, (0.6, 0.42, 0.33) if rng.random() < 0.5 else
-                              (0.7, 0.66, 0.6), 0.8)
+            colour = (0.6, 0.42, 0.33) if rng.random() < 0.5 else (0.7, 0.66, 0.6)
+            look = room.tiled("brick", 1.6, colour, 0.8)
         else:
             look = room.tiled("noise_fine", 1.6, colour, 0.5, detail=atlas.index("noise_mid"),
                               detail_tile=3.0, detail_gain=0.4)
         b.add_box(lo, hi, 0, look)
+        wall_colours.append(colour)
     floor = room.tiled("noise_mid", (1.8, 0.25), WOOD[rng.integers(len(WOOD))], 0.7,
                        detail=atlas.index("noise_fine"), detail_tile=0.8, detail_gain=0.3)
     b.add_box((-s, -s, -s), (L + s, W + s, 0), 0, floor)
@@ -175,7 +216,13 @@ def build_room(rng, atlas: tx.TextureAtlas):
     c = 0.5 * size[:2] + rng.uniform(-0.3, 0.3, 2)
     room.box((c[0] - rx / 2, c[1] - ry / 2, 0), (c[0] + rx / 2, c[1] + ry / 2, 0.012),
              room.tiled("grass", 0.5, FABRIC[rng.integers(len(FABRIC))], 0.6))
-    return b.build(), size, room.furniture
+    pieces = []
+    if room_style == "ambiguous":
+        # A child generator: the plain room's draws, and the camera's after them, stay
+        # those of the plain room of the same seed.
+        pieces = ambiguous.add_pieces(room, rng.spawn(1)[0], size, blank_walls, wall_colours,
+                                      used)
+    return b.build(), size, room.furniture, pieces
 
 
 # ----------------------------------------------------------------------------- the camera
@@ -323,11 +370,11 @@ def scene_name(index: int) -> str:
 
 
 def write_scene(out_dir: str, index: int, *, num_frames: int = 120, width: int = 384,
-                height: int = 256, seed: int = 0, bar=None) -> dict:
-    """Render and write scene `index` of dataset `seed`; returns its name, path, poses,
-    K, mesh size and render time."""
+                height: int = 256, seed: int = 0, room_style: str = "plain", bar=None) -> dict:
+    """Render and write scene `index` of dataset `seed` in `room_style` (`ROOM_STYLES`);
+    returns its name, path, poses, K, mesh size and render time."""
     rng = np.random.default_rng([seed, index, 7])
-    scene, size, furniture = build_room(rng, tx.default_atlas())
+    scene, size, furniture, _ = build_room(rng, tx.default_atlas(), room_style)
     poses = camera_trajectory(rng, size, furniture, num_frames)
     K = intrinsics(width, height)
     name = scene_name(index)
@@ -361,11 +408,15 @@ def write_scene(out_dir: str, index: int, *, num_frames: int = 120, width: int =
 
 def write_indoor_dataset(out_dir: str, *, num_scenes: int = 6, frames_per_scene: int = 120,
                          width: int = 384, height: int = 256, seed: int = 0,
-                         val_scenes: int = 2, progress: bool = True) -> dict:
+                         val_scenes: int = 2, room_style: str = "plain",
+                         progress: bool = True) -> dict:
     """Write `num_scenes` rooms in the ScanNet export layout plus scene lists (the last
-    `val_scenes` scenes are val, the others train). Same arguments -> identical files.
+    `val_scenes` scenes are val, the others train). room_style: "plain" (the default) or
+    "ambiguous" (module docstring, "Room styles"). Same arguments -> identical files.
     Returns a summary: out_dir, scenes (per scene: name, path, poses, K, size, faces),
     splits {train, val: path}, frames, seconds_per_frame."""
+    if room_style not in ROOM_STYLES:
+        raise ValueError(f"room_style={room_style!r}: expected one of {ROOM_STYLES}")
     if not 0 < val_scenes < num_scenes:
         raise ValueError(f"val_scenes={val_scenes} must be in [1, num_scenes={num_scenes})")
     if frames_per_scene < 21:
@@ -375,7 +426,7 @@ def write_indoor_dataset(out_dir: str, *, num_scenes: int = 6, frames_per_scene:
     bar = tqdm.tqdm(total=num_scenes * frames_per_scene, disable=not progress,
                     desc="synthetic indoor", unit="frame")
     scenes = [write_scene(out_dir, k, num_frames=frames_per_scene, width=width, height=height,
-                          seed=seed, bar=bar) for k in range(num_scenes)]
+                          seed=seed, room_style=room_style, bar=bar) for k in range(num_scenes)]
     bar.close()
     n_train = num_scenes - val_scenes
     splits = {}
