@@ -6,6 +6,11 @@ probe that shows a collapsed posterior).
   python bin/probe_posterior.py --checkpoint runs/synthetic_vdn \
       --data_path data/synthetic_driving \
       --split_file data/synthetic_driving/splits/test_files.txt --output probe.json
+
+--gradients adds the norms of the photometric and the weighted KL gradients per parameter
+group (depth encoder, location decoder, scale decoder, pose, pseudo-images) on the split's
+first batch, at the checkpoint and at the run's initialisation; it needs a split whose lines
+have their source frames (a train or val split).
 """
 from jaxdepth import cli
 from jaxdepth.config import flags

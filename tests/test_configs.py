@@ -50,6 +50,11 @@ def test_all_flagfiles_parse_and_synthetic_variants_share_the_demo_budget():
     assert cfgs["synthetic_vdn.flags"]["optim"]["learning_rate"] == 1e-4
     assert (cfgs["synthetic_vdn_fixed_prior.flags"]["optim"]["learning_rate"]
             == demo["optim"]["learning_rate"])
+    # The bounded VampPrior trains at the demo's rate; the paper's VampPrior keeps weight 0.
+    bounded = cfgs["synthetic_vdn_bounded_prior.flags"]
+    assert bounded["optim"]["learning_rate"] == demo["optim"]["learning_rate"]
+    assert bounded["vdn"]["prior"] == "vamp" and bounded["vdn"]["prior_fixed_weight"] == 0.1
+    assert cfgs["synthetic_vdn.flags"]["vdn"]["prior_fixed_weight"] == 0.0
     assert cfgs["synthetic_g2s.flags"]["scale"]["gps_weight_schedule"] == "g2s_epoch"
     assert cfgs["kitti_g2s.flags"]["scale"]["gps_weight_schedule"] == "g2s_epoch"
     assert cfgs["synthetic_multiframe.flags"]["multiframe"]["freeze_teacher_epoch"] == 20

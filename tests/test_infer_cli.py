@@ -181,3 +181,82 @@ def test_probe_posterior_cli_reports_the_split_and_the_pseudo_images(vdn_run, tm
                          capture_output=True, text=True, cwd=REPO, env=subprocess_env(),
                          timeout=300)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+@pytest.mark.slow          # ~45 s of compiles (two Jacobians, one forward) for a diagnostic
+def test_gradient_probe_norms_are_directional_derivatives_and_zero_where_a_term_cannot_reach(
+        vdn_run):
+    """The per-group norms of the gradient probe against central finite differences of the two
+    terms along each group's own gradient (d/de f(theta + e g / |g|) = |g|), and the exact
+    zeros: no KL gradient reaches the pose network, no photometric gradient the
+    pseudo-images. The fixture's checkpoint is the seed's initial state, so both columns of
+    the probe agree."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxdepth.evaluation import posterior
+    from jaxdepth.evaluation.model import load_checkpoint
+    from jaxdepth.models.layers import AUGMENT_RNG
+
+    root, run = vdn_run
+    cfg, method, variables = load_checkpoint(str(run))
+    split = str(root / "splits" / "train_files.txt")     # lines with their source frames
+    probe = posterior.gradient_probe(cfg, method, variables, str(root), split, batch_size=2)
+    assert probe["images"] == 2
+    split_at = probe["checkpoint"]
+    assert set(split_at) == {"depth/encoder", "depth/decoder", "depth/scale_decoder", "pose",
+                             "pseudo_inputs"}
+    for group, g in split_at.items():
+        for part in ("photometric", "kl"):
+            np.testing.assert_allclose(probe["initialisation"][group][part], g[part],
+                                       rtol=1e-5, atol=1e-12)
+    assert split_at["pose"]["kl"] == 0.0 and split_at["pose"]["photometric"] > 0
+    assert split_at["pseudo_inputs"]["photometric"] == 0.0 and split_at["pseudo_inputs"]["kl"] > 0
+
+    batch = posterior.first_batch(cfg, method, str(root), split, batch_size=2)
+    key = jax.random.key(cfg.run.seed + 1)
+    jac = posterior.term_jacobian(method, batch, key)(variables)
+    params = variables["params"]
+
+    def terms(p):
+        out, _ = method.model.apply({"params": p, "batch_stats": variables["batch_stats"]},
+                                    batch, train=True, mutable=["batch_stats"],
+                                    rngs={AUGMENT_RNG: key})
+        aux = method.objective(out, batch, key)[1]
+        return jnp.stack([aux["photometric"], cfg.vdn.kl_weight * aux["kl"]])
+
+    values_at = jax.jit(lambda e, d: terms(jax.tree.map(lambda p, g: p + e * g, params, d)))
+    values = np.asarray(values_at(0.0, jax.tree.map(jnp.zeros_like, params)))
+    # Not the encoder nor the pseudo-images: freshly initialised, the pseudo-images are flat
+    # colours, so every max-pool window of their encoder pass holds ties, where the network
+    # has one-sided derivatives only (a central difference along the pseudo-images' gradient
+    # gives 13 for a norm of 57, along the encoder's KL gradient 59 for 63).
+    for row, which, group in ((0, "photometric", "depth/decoder"), (1, "kl", "depth/decoder"),
+                              (1, "kl", "depth/scale_decoder")):
+        # the term's gradient restricted to the group: its norm is the probe's, its unit
+        # vector the finite-difference direction
+        direction = jax.tree_util.tree_map_with_path(
+            lambda p, g: g[row] if posterior.parameter_group(p) == group
+            else jnp.zeros_like(g[row]), jac)
+        norm = float(jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(direction))))
+        np.testing.assert_allclose(norm, split_at[group][which], rtol=1e-4)
+        unit = jax.tree.map(lambda g: g / norm, direction)
+        eps = 3e-4 * abs(values[row]) / norm      # a 0.03 % change of the term
+        fd = (float(values_at(eps, unit)[row]) - float(values_at(-eps, unit)[row])) / (2 * eps)
+        np.testing.assert_allclose(fd, norm, rtol=0.05)
+
+
+def test_probe_table_lists_the_gradient_norms_and_their_ratio():
+    from jaxdepth.evaluation import posterior
+
+    grads = {"images": 8,
+             "checkpoint": {"depth/decoder": {"photometric": 0.5, "kl": 2.0},
+                            "pseudo_inputs": {"photometric": 0.0, "kl": 1e-5}},
+             "initialisation": {"depth/decoder": {"photometric": 0.01, "kl": 2.15},
+                                "pseudo_inputs": {"photometric": 0.0, "kl": 0.01}}}
+    text = posterior.format_probe({"checkpoint": "run", "prior": "vamp", "low": 0.01,
+                                   "high": 10.0, "gradients": grads})
+    rows = {line.split()[0]: line.split()[1:] for line in text.splitlines()[2:]}
+    assert "gradient norms on 8 images" in text
+    assert [float(v) for v in rows["depth/decoder"]] == [0.5, 2.0, 4.0, 0.01, 2.15, 215.0]
+    assert rows["pseudo_inputs"][2] == "inf" and rows["pseudo_inputs"][5] == "inf"

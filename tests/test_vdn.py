@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 import subprocess
 import sys
 
@@ -321,3 +322,66 @@ def test_interior_densities_match_scipy_and_the_general_vamp_prior():
     mix = np.asarray(vp.mixture_log_prob(jnp.asarray(xs), pl, ps, LO, HI))
     ref = np.asarray(priors.vamp_prior_log_prob(jnp.asarray(xs), pl, ps, LO, HI))
     np.testing.assert_allclose(mix, ref, rtol=2e-6, atol=1e-4)
+
+
+
+def test_vamp_prior_with_a_fixed_component_is_the_two_part_mixture_of_scipy_densities():
+    """--prior_fixed_weight=w: p = (1 - w) mean_k TN_k + w TN(0.5, 2.0), in float64 with
+    scipy; far from every pseudo component log p is log w + log TN(x; 0.5, 2.0), so the
+    KL cannot exceed the fixed prior's by more than -log w."""
+    loc, scale = _interior_params()
+    pl, ps = loc.reshape(6, 11, 1), scale.reshape(6, 11, 1)
+    xs = np.random.default_rng(2).uniform(LO, HI, (3, 2, 11, 1)).astype(np.float32)
+    for w in (0.1, 0.01):
+        got = np.asarray(vdn.vamp_with_fixed(w).log_prob(jnp.asarray(xs), (pl, ps), LO, HI))
+        x64, pl64, ps64 = (np.asarray(v, np.float64) for v in (xs, pl, ps))
+        comps = np.stack([scipy.stats.truncnorm.pdf(x64, (LO - pl64[k]) / ps64[k],
+                                                    (HI - pl64[k]) / ps64[k], loc=pl64[k],
+                                                    scale=ps64[k]) for k in range(6)])
+        fixed = scipy.stats.truncnorm.pdf(x64, (LO - 0.5) / 2.0, (HI - 0.5) / 2.0, loc=0.5,
+                                          scale=2.0)
+        want = np.log((1 - w) * comps.mean(axis=0) + w * fixed)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    # one narrow component far from the samples: the fixed part takes over
+    far_loc = jnp.full((1, 11, 1), HI * 0.99)
+    far_scale = jnp.full((1, 11, 1), 1e-3)
+    x = jnp.full((1, 1, 11, 1), 0.3)
+    got = np.asarray(vdn.vamp_with_fixed(0.1).log_prob(x, (far_loc, far_scale), LO, HI))
+    fixed = scipy.stats.truncnorm.logpdf(0.3, (LO - 0.5) / 2.0, (HI - 0.5) / 2.0, loc=0.5,
+                                         scale=2.0)
+    np.testing.assert_allclose(got, np.log(0.1) + fixed, rtol=1e-6)
+    plain = np.asarray(vdn.VAMP_PRIOR.log_prob(x, (far_loc, far_scale), LO, HI))
+    assert np.all(plain < -1e6)          # the paper's VampPrior: a needle, -z^2 / 2 ~ -5e6
+
+
+def test_prior_fixed_weight_flag_is_checked_and_reaches_the_objective():
+    from jaxdepth import config
+
+    base = config.replace(config.Config(), loss=dict(method="vdn"))
+    for vdn_cfg, message in ((dict(prior_fixed_weight=1.0), "must be in [0, 1)"),
+                             (dict(prior_fixed_weight=-0.1), "must be in [0, 1)"),
+                             (dict(prior="fixed", prior_fixed_weight=0.1),
+                              "only for --prior=vamp")):
+        with pytest.raises(config.ConfigError, match=re.escape(message)):
+            config.validate(config.replace(base, vdn=vdn_cfg))
+    assert vdn.make_prior(base) is vdn.VAMP_PRIOR
+    mixed = vdn.make_prior(config.validate(config.replace(base, vdn=dict(prior_fixed_weight=0.1))))
+    x, pl, ps = jnp.full((1, 1, 1, 1), 0.3), jnp.full((1, 1, 1), 9.0), jnp.full((1, 1, 1), 1e-3)
+    np.testing.assert_allclose(np.asarray(mixed.log_prob(x, (pl, ps), LO, HI)),
+                               np.asarray(vdn.vamp_with_fixed(0.1).log_prob(x, (pl, ps), LO, HI)))
+
+
+def test_the_collapse_warning_points_a_vdn_run_at_the_probe_and_the_bounded_prior():
+    from jaxdepth import config, methods
+    from jaxdepth.training import collapse
+
+    base = config.replace(config.Config(), loss=dict(method="vdn"), run=dict(run_dir="runs/x"))
+    vamp = methods.get(base).collapse_hint()
+    assert "bin/probe_posterior.py --checkpoint=runs/x" in vamp and "--prior_fixed_weight" in vamp
+    bounded = methods.get(config.replace(base, vdn=dict(prior_fixed_weight=0.1))).collapse_hint()
+    fixed = methods.get(config.replace(base, vdn=dict(prior="fixed"))).collapse_hint()
+    assert "probe_posterior" in bounded and "--prior_fixed_weight" not in bounded + fixed
+    assert methods.get(config.replace(base, loss=dict(method="monodepth2"))).collapse_hint() == ""
+    line = collapse.collapse_warning(7, "constant depth", vamp)
+    assert line.startswith("WARNING: depth collapse at step 7: constant depth.")
+    assert line.endswith(" " + vamp) and collapse.collapse_warning(7, "x").endswith("show it.")

@@ -257,6 +257,10 @@ class ProbePosteriorFlags:
     batch_size: int = setting(4, "Prediction batch size.")
     img_ext: str = setting("", "Image extension (default: detected).")
     output: str = setting("", "Also write the probe as JSON here.")
+    gradients: bool = setting(
+        False, "Also split the training loss's gradient on the split's first batch: per "
+        "parameter group, the norms of the photometric and the weighted KL gradients, at the "
+        "checkpoint and at the run's initialisation.")
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,10 @@ class VDNConfig:
         "vamp", "VDN prior: vamp (VampPrior over --num_pseudo_inputs pseudo-images) | fixed "
         "(truncated normal, loc 0.5, scale 2.0)")
     num_pseudo_inputs: int = setting(20, "VDN: number of VampPrior pseudo-images (K)")
+    prior_fixed_weight: float = setting(
+        0.0, "VDN VampPrior: weight w of the fixed prior mixed in, p = (1 - w) VampPrior + w "
+        "TN(0.5, 2.0) (0 = the paper's VampPrior); bounds the KL and its gradient where a "
+        "posterior is far from every pseudo-image component")
     kl_weight: float = setting(
         1e-2, "VDN: weight of the KL term; KL and photometric term are both means over "
         "pixels, so 1 is the exact ELBO of the likelihood exp(-sum of errors)")
@@ -47,6 +51,12 @@ class VDNConfig:
         if self.prior == "vamp" and self.num_pseudo_inputs < 1:
             raise ConfigError(f"--num_pseudo_inputs={self.num_pseudo_inputs}: the VampPrior "
                               "needs >= 1")
+        if not 0.0 <= self.prior_fixed_weight < 1.0:
+            raise ConfigError(f"--prior_fixed_weight={self.prior_fixed_weight}: must be in "
+                              "[0, 1)")
+        if self.prior_fixed_weight and self.prior != "vamp":
+            raise ConfigError(f"--prior_fixed_weight={self.prior_fixed_weight}: only for "
+                              "--prior=vamp (the fixed prior is already the fixed prior)")
         if self.kl_weight < 0:
             raise ConfigError(f"--kl_weight={self.kl_weight}: must be >= 0")
         if self.sample_batch < 0:

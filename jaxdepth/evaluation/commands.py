@@ -131,7 +131,7 @@ def probe_posterior(opts: ProbePosteriorFlags) -> None:
     require_writable("output", opts.output)
     result = probe_checkpoint(opts.checkpoint, opts.data_path, opts.split_file,
                               max_images=opts.max_images, batch_size=opts.batch_size,
-                              img_ext=opts.img_ext)
+                              img_ext=opts.img_ext, gradients=opts.gradients)
     print(format_probe(result))
     if opts.output:
         _write_json(opts.output, result)

@@ -7,16 +7,25 @@ A collapsed VDN looks healthy in its loss curve. Its location logits saturate (m
 into sigma, and the depth mode then sits at a bound. The probe shows it: quantiles of mu, sigma
 and the location head's logit, the fraction of pixels at each bound of the disparity range and
 at the scale clip, and the per-image spread of mu (0 for one depth everywhere).
+
+With --gradients it also splits the training loss's gradient (`gradient_probe`): per parameter
+group, the norm of the photometric term's gradient and of the weighted KL's, at the
+checkpoint and at the run's initialisation. Adam scales each parameter's step by its own
+gradient history, so where one term's gradient is orders of magnitude larger it alone sets
+the direction whatever --kl_weight is (the VampPrior's collapse: README, "VDN's VampPrior").
 """
 from __future__ import annotations
 
 from typing import Dict, Optional
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxdepth.config import ConfigError
-from jaxdepth.evaluation.loader import eval_loader
+from jaxdepth.evaluation.loader import eval_dataset, eval_loader, ordered_batches
 from jaxdepth.evaluation.model import load_checkpoint
+from jaxdepth.models.layers import AUGMENT_RNG
 from jaxdepth.models.outputs import SCALE_MAX, SCALE_MIN
 from jaxdepth.objectives.vdn import disparity_bounds
 from jaxdepth.training.collapse import BOUND_TOL
@@ -59,9 +68,10 @@ def posterior_stats(loc: np.ndarray, scale: np.ndarray, low: float, high: float,
 
 def probe_checkpoint(checkpoint: str, data_path: str, split_file: str, *,
                      max_images: int = 64, batch_size: int = 4, img_ext: str = "",
-                     num_threads: int = 2) -> Dict:
+                     num_threads: int = 2, gradients: bool = False) -> Dict:
     """`posterior_stats` of a VDN checkpoint on the first `max_images` images of a split
-    ('split'), and with the VampPrior on its pseudo-images ('pseudo_inputs')."""
+    ('split'), and with the VampPrior on its pseudo-images ('pseudo_inputs'); with
+    `gradients`, `gradient_probe` ('gradients')."""
     cfg, method, variables = load_checkpoint(checkpoint)
     if cfg.loss.method != "vdn":
         raise ConfigError(f"--checkpoint={checkpoint}: a {cfg.loss.method} run; the posterior "
@@ -85,7 +95,72 @@ def probe_checkpoint(checkpoint: str, data_path: str, split_file: str, *,
         out = method.predict(variables, pseudo)
         result["pseudo_inputs"] = posterior_stats(out["loc"][..., 0], out["scale"][..., 0],
                                                   low, high)
+    if gradients:
+        result["gradients"] = gradient_probe(cfg, method, variables, data_path, split_file,
+                                             batch_size=batch_size, img_ext=img_ext,
+                                             num_threads=num_threads)
     return result
+
+
+def parameter_group(path) -> str:
+    """'depth/encoder', 'depth/decoder', 'depth/scale_decoder', 'pose', 'pseudo_inputs' for a
+    parameter's tree path."""
+    names = [str(getattr(p, "key", p)) for p in path]
+    return "/".join(names[:2]) if names[0] == "depth" else names[0]
+
+
+def term_jacobian(method, batch, key):
+    """A jitted variables -> pytree of the parameters' shape with a leading axis of 2: the
+    gradients of the photometric term and of the weighted KL (kl_weight * KL) of a VDN
+    method's objective (automask on) on one batch, in train mode as a training step computes
+    them (batch statistics; the same key for the network and the loss). One reverse pass per
+    term (`jax.jacrev` of the two-term vector)."""
+    kl_weight = method.cfg.vdn.kl_weight
+
+    def terms(params, batch_stats):
+        outputs, _ = method.model.apply({"params": params, "batch_stats": batch_stats}, batch,
+                                        train=True, mutable=["batch_stats"],
+                                        rngs={AUGMENT_RNG: key})
+        _, aux = method.objective(outputs, batch, key)
+        return jnp.stack([aux["photometric"], kl_weight * aux["kl"]])
+
+    jac = jax.jit(jax.jacrev(terms))
+    return lambda variables: jac(variables["params"], variables["batch_stats"])
+
+
+def group_norms(jacobian) -> Dict[str, Dict[str, float]]:
+    """{group: {'photometric': norm, 'kl': norm}} of a `term_jacobian` result, the norms
+    over each `parameter_group`."""
+    out: Dict[str, Dict[str, float]] = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(jacobian)[0]:
+        sq = np.sum(np.square(np.asarray(leaf, np.float64)).reshape(2, -1), axis=1)
+        group = out.setdefault(parameter_group(path), {"photometric": 0.0, "kl": 0.0})
+        group["photometric"] += float(sq[0])
+        group["kl"] += float(sq[1])
+    return {g: {k: v ** 0.5 for k, v in terms.items()} for g, terms in sorted(out.items())}
+
+
+def first_batch(cfg, method, data_path: str, split_file: str, batch_size: int = 4,
+                img_ext: str = "", num_threads: int = 2):
+    """The first batch of a split with the source frames the objective warps (test-time: no
+    augmentation)."""
+    dataset = eval_dataset(data_path, (cfg.data.height, cfg.data.width), split_file,
+                           method=method, frame_ids=cfg.data.frame_ids, img_ext=img_ext,
+                           load_poses=cfg.model.pose_source == "gt")
+    return next(iter(ordered_batches(dataset, batch_size, num_threads).epoch(0)))
+
+
+def gradient_probe(cfg, method, variables, data_path: str, split_file: str, *,
+                   batch_size: int = 4, img_ext: str = "", num_threads: int = 2) -> Dict:
+    """`group_norms` of the `term_jacobian` at the checkpoint and at the run's initialisation
+    (the seed's fresh weights, which a run starts from without --weights_init), on the first
+    batch of a split."""
+    batch = first_batch(cfg, method, data_path, split_file, batch_size, img_ext, num_threads)
+    jacobian = term_jacobian(method, batch, jax.random.key(cfg.run.seed + 1))
+    initial = method.model.init(jax.random.key(cfg.run.seed), batch, train=False)
+    return {"images": int(batch.images.shape[0]),
+            "checkpoint": group_norms(jacobian(variables)),
+            "initialisation": group_norms(jacobian(initial))}
 
 
 def pseudo_images(variables) -> Optional[np.ndarray]:
@@ -111,4 +186,17 @@ def format_probe(result: Dict) -> str:
                      f"{stats['loc_at_near']:.1%}; scale at its floor "
                      f"{stats['scale_at_floor']:.1%}, at its ceiling "
                      f"{stats['scale_at_ceiling']:.1%}")
+    grads = result.get("gradients")
+    if grads:
+        lines.append(f"gradient norms on {grads['images']} images (photometric term, "
+                     "kl_weight * KL, and their ratio), automask on")
+        lines.append(f"  {'':<22s}" + "".join(f"{h:>36s}" for h in ("at the checkpoint",
+                                                                    "at initialisation")))
+        for group in grads["checkpoint"]:
+            row = f"  {group:<22s}"
+            for part in ("checkpoint", "initialisation"):
+                g = grads[part][group]
+                ratio = g["kl"] / g["photometric"] if g["photometric"] > 0 else float("inf")
+                row += f"{g['photometric']:12.3g}{g['kl']:12.3g}{ratio:12.3g}"
+            lines.append(row)
     return "\n".join(lines)

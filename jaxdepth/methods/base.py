@@ -146,6 +146,11 @@ class Method:
             out[k] = v.astype(np.float32) if k.endswith("mask") else colormap(v)
         return out
 
+    def collapse_hint(self) -> str:
+        """A sentence the training loop's collapse warning adds for this method ("" for
+        none)."""
+        return ""
+
     def loader_options(self) -> dict:
         """Extra `KITTIRawDataset` arguments the training and evaluation loaders need for
         what the method reads from a batch beyond the images (planes: the superpixel

@@ -53,6 +53,13 @@ class VDNMethod(Monodepth2Method):
         return {"disp": 1.0 / depth, "depth": depth, "uncertainty": var, "scale": scale,
                 "loc": loc}
 
+    def collapse_hint(self) -> str:
+        vamp = (" With --prior=vamp, --prior_fixed_weight=0.1 bounds the KL whose gradient "
+                "drives it (README, \"VDN's VampPrior\")." if self.cfg.vdn.prior == "vamp"
+                and not self.cfg.vdn.prior_fixed_weight else "")
+        return (f"bin/probe_posterior.py --checkpoint={self.cfg.run.run_dir} shows where the "
+                "posterior's location, scale and logits sit." + vamp)
+
     def _visualize_fn(self, variables, batch):
         sig, scale = self.model.apply(variables, batch.images_aug[:, 0], train=False,
                                       method="predict_posterior")

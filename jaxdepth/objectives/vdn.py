@@ -45,6 +45,7 @@ for locations inside the interval (always the case here).
 from __future__ import annotations
 
 import functools
+import math
 from typing import Callable, NamedTuple
 
 import jax
@@ -166,6 +167,39 @@ VAMP_PRIOR = Prior(_vamp_params, _vamp_log_prob)
 PRIORS = {"fixed": FIXED_PRIOR, "vamp": VAMP_PRIOR}
 
 
+def vamp_with_fixed(weight: float) -> Prior:
+    """p = (1 - weight) VampPrior + weight TN(0.5, 2.0) per pixel (--prior_fixed_weight).
+
+    Why: at the start of training the pseudo-image posteriors are narrow (sigma ~0.02) and
+    sit away from the real ones, so a real sample is tens of component widths from every
+    component; log p(x) then falls like -z^2 / 2 and its gradient grows like 1 / sigma^2.
+    Measured at initialisation on the synthetic driving data (kl_weight 1e-3): the weighted
+    KL's gradient is 186x the photometric gradient on the depth decoder and 768x on the
+    encoder. Within 40 steps at lr 5e-4 the depth map flattens at the near bound
+    1 / min_depth: median location 9.75 of 10 (logit 3.7), per-image spread of log
+    disparity 0.004, 10 % of the pixels and 30 % of the pseudo-image pixels at the bound
+    (pseudo logits ~16, no gradient), validation abs_rel 0.600 (one depth everywhere): a
+    network that answers every input alike makes posterior and prior agree (KL ~0). The
+    fixed component caps -log p(x) at
+    -log(weight) - log TN(x; 0.5, 2.0): far from the pseudo-images the KL acts like the
+    fixed prior's (which trains at that rate), and near them it is the VampPrior's.
+    """
+    log_w, log_v = math.log(weight), math.log1p(-weight)
+
+    def log_prob(x, params, low, high):
+        return jnp.logaddexp(log_v + _vamp_log_prob(x, params, low, high),
+                             log_w + _fixed_log_prob(x, (), low, high))
+
+    return Prior(_vamp_params, log_prob)
+
+
+def make_prior(cfg) -> Prior:
+    """--prior, with --prior_fixed_weight mixed into the VampPrior."""
+    if cfg.vdn.prior == "vamp" and cfg.vdn.prior_fixed_weight > 0:
+        return vamp_with_fixed(cfg.vdn.prior_fixed_weight)
+    return PRIORS[cfg.vdn.prior]
+
+
 def posterior_samples(outputs: VDNOutputs, key, height, width, min_depth, max_depth,
                       num_samples):
     """The posteriors of all scales stacked on a scale axis and their samples.
@@ -236,6 +270,6 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
 def make_objective(cfg):
     """Binds the config once; the prior (--prior) is chosen here, not branched on in the loss."""
     return functools.partial(
-        vdn_loss, **md2.loss_settings(cfg), prior=PRIORS[cfg.vdn.prior],
+        vdn_loss, **md2.loss_settings(cfg), prior=make_prior(cfg),
         num_samples=cfg.vdn.num_samples, kl_weight=cfg.vdn.kl_weight,
         sample_batch=cfg.vdn.sample_batch, pose_fn=md2.POSE_SOURCES[cfg.model.pose_source])

@@ -87,11 +87,12 @@ def collapse_reason(stats: dict) -> Optional[str]:
     return None
 
 
-def collapse_warning(step: int, reason: str) -> str:
-    """The one line the training loop prints when `collapse_reason` first fires."""
+def collapse_warning(step: int, reason: str, hint: str = "") -> str:
+    """The one line the training loop prints when `collapse_reason` first fires; `hint`: the
+    method's own sentence (`Method.collapse_hint`)."""
     return (f"WARNING: depth collapse at step {step}: {reason}. The network predicts one "
             "depth everywhere and the photometric loss cannot train it further. Likely causes: "
             "a too high --learning_rate, training from scratch (no --weights_init: ImageNet "
             "weights avoid it), or the automask from the first step "
             "(--automask_warmup_epochs=N trains the first N epochs without it). The disparity "
-            "pictures in tensorboard show it.")
+            "pictures in tensorboard show it." + (f" {hint}" if hint else ""))

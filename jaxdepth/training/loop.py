@@ -475,7 +475,8 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                         collapsed = True
                         bar.set_description_str("train [depth collapsed]")
                         if is_main:
-                            warning = collapse.collapse_warning(step, reason)
+                            warning = collapse.collapse_warning(step, reason,
+                                                                method.collapse_hint())
                             _say(bar, warning)
                             logger.text(step, "warnings/collapse", warning)
                 bar.update(1)
