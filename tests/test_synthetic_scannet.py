@@ -340,6 +340,18 @@ def test_training_config_generates_its_room_style(tmp_path):
                                            frames_per_scene=21, width=W, height=H, seed=3,
                                            val_scenes=1, room_style="ambiguous",
                                            progress=False)
-    assert files_of(str(tmp_path / "cfg")) == files_of(str(tmp_path / "direct"))
+    generated = files_of(str(tmp_path / "cfg"))
+    manifest = json.loads((tmp_path / "cfg" / "synthetic.json").read_text())
+    assert manifest["kind"] == "indoor" and manifest["settings"]["room_style"] == "ambiguous"
+    assert {k: v for k, v in generated.items() if k != "synthetic.json"} == \
+        files_of(str(tmp_path / "direct"))
     with pytest.raises(ConfigError, match="--synthetic_room_style=ambiguous: .*--dataset=kitti"):
         validate(replace(Config(), data=dict(synthetic_room_style="ambiguous")))
+    # a folder of the other style is refused, not silently trained on
+    plain = replace(Config(), data=dict(data, synthetic_room_style="plain"), run=dict(seed=3))
+    with pytest.raises(ConfigError, match=r"--synthetic_room_style=plain: --data_path=.*cfg "
+                       r"holds ambiguous rooms"):
+        ensure_synthetic(plain, progress=False)
+    unrecorded = replace(Config(), data=dict(data, data_path=str(tmp_path / "direct")))
+    with pytest.raises(ConfigError, match="--synthetic_room_style=ambiguous: .* holds plain"):
+        ensure_synthetic(unrecorded, progress=False)

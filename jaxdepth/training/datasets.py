@@ -35,7 +35,9 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
     scenes in the ScanNet layout) into --data_path unless it is already there."""
     root = cfg.data.data_path
     if cfg.data.dataset == "synthetic_scannet":
+        style = cfg.data.synthetic_room_style
         if os.path.isfile(scannet_scene_lists(root, "train")[0]):
+            check_room_style(root, style)
             return root
         n = cfg.data.synthetic_sequences
         print(f"--data_path={root} does not hold the synthetic indoor scenes: generating "
@@ -45,7 +47,13 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
             root, num_scenes=n, frames_per_scene=cfg.data.synthetic_frames,
             width=cfg.data.synthetic_width, height=cfg.data.synthetic_height,
             seed=cfg.run.seed, val_scenes=max(1, n // 3),
-            room_style=cfg.data.synthetic_room_style, progress=progress)
+            room_style=style, progress=progress)
+        if style != "plain":   # what `check_room_style` reads back (as make_synthetic writes)
+            synthetic.write_manifest(root, "indoor", {
+                "num_sequences": n, "frames": cfg.data.synthetic_frames,
+                "width": cfg.data.synthetic_width, "height": cfg.data.synthetic_height,
+                "val_sequences": max(1, n // 3), "seed": cfg.run.seed, "room_style": style},
+                complete=True)
         return root
     if os.path.isfile(os.path.join(root, "splits", "train_files.txt")):
         return root
@@ -61,6 +69,19 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
         val_sequences=1, test_sequences=max(1, cfg.data.synthetic_sequences // 5),
         progress=progress)
     return root
+
+
+def check_room_style(root: str, style: str) -> None:
+    """Refuses synthetic indoor data in `root` whose room style is not `style`: the manifest's
+    'room_style' (written by bin/make_synthetic.py and by training's generation; absent =
+    plain). Without a manifest the rooms are taken as plain (the only style that writes
+    none)."""
+    manifest = synthetic.read_manifest(root)
+    held = ((manifest or {}).get("settings") or {}).get("room_style", "plain")
+    if held != style:
+        raise ConfigError(f"--synthetic_room_style={style}: --data_path={root} holds {held} "
+                          "rooms; give the style another --data_path (it is generated there) "
+                          f"or use --synthetic_room_style={held}")
 
 
 def split_file(cfg: Config, which: str) -> str:
