@@ -504,6 +504,7 @@ def test_depth_range_restores_exactly_from_a_checkpoint(trained, tmp_path):
     (dict(multiframe=dict(min_depth_bin_init=5.0, max_depth_bin_init=1.0)),
      "--min_depth_bin_init"),
     (dict(multiframe=dict(freeze_teacher_epoch=-1)), "--freeze_teacher_epoch=-1"),
+    (dict(multiframe=dict(depth_range_percentile=50.0)), "--depth_range_percentile=50.0"),
 ])
 def test_multiframe_settings_name_the_flag(changes, flag):
     from jaxdepth.config import Config, ConfigError, replace, validate
@@ -586,3 +587,26 @@ def test_cli_train_resume_evaluate_multiframe_and_infer_a_pair(tmp_path):
     h0, w0 = np.load(tmp_path / "pred" / f"{frames[0].stem}_depth.npy").shape[:2]
     assert (h0, w0) != (HEIGHT, WIDTH)      # the frames are larger than the training size
     assert out.count(f"resizing {w0}x{h0} inputs to the network's {WIDTH}x{HEIGHT}") == 1, out
+
+
+def test_percentile_depth_range_ignores_a_few_teacher_pixels_at_the_floor():
+    """--depth_range_percentile=p: the range moves toward the batch mean of the per-image
+    p-th / (100 - p)-th depth percentiles (numpy's, linear interpolation), widened 10 %; p = 0
+    keeps the reference's per-image minimum and maximum."""
+    from jaxdepth.models.manydepth_net import update_depth_range
+
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(2.0, 40.0, (3, 8, 12, 1)).astype(np.float32)
+    depth[:, 0, :3] = 0.1                                # 3 of 96 pixels at --min_depth
+    lo, hi = update_depth_range(1.0, 20.0, jnp.asarray(depth), momentum=0.9, min_depth=0.1,
+                                percentile=5.0)
+    flat = depth.reshape(3, -1).astype(np.float64)
+    want_lo = np.mean(np.maximum(0.9 * np.percentile(flat, 5.0, axis=1), 0.1))
+    want_hi = np.mean(1.1 * np.percentile(flat, 95.0, axis=1))
+    np.testing.assert_allclose(float(lo), 0.9 * 1.0 + 0.1 * want_lo, rtol=1e-5)
+    np.testing.assert_allclose(float(hi), 0.9 * 20.0 + 0.1 * want_hi, rtol=1e-5)
+    assert want_lo > 1.5                                 # the floor pixels do not set it
+    lo0, hi0 = update_depth_range(1.0, 20.0, jnp.asarray(depth), momentum=0.9, min_depth=0.1)
+    np.testing.assert_allclose(float(lo0), 0.9 + 0.1 * 0.1, rtol=1e-5)
+    np.testing.assert_allclose(float(hi0), 0.9 * 20.0 + 0.1 * np.mean(1.1 * flat.max(axis=1)),
+                               rtol=1e-5)

@@ -183,6 +183,10 @@ class MultiFrameConfig:
         "are invalid (pixels)")
     depth_bin_momentum: float = setting(
         0.99, "manydepth: moving-average weight of the old adaptive depth range")
+    depth_range_percentile: float = setting(
+        0.0, "manydepth: per-image teacher-depth percentiles p and 100 - p that set the "
+        "adaptive range's ends (before its 10 % widening); 0 = the image's minimum and "
+        "maximum (the reference)")
     min_depth_bin_init: float = setting(
         0.1, "manydepth: initial lower end of the adaptive depth range (m)")
     max_depth_bin_init: float = setting(
@@ -211,6 +215,9 @@ class MultiFrameConfig:
         if not 0.0 <= self.depth_bin_momentum < 1.0:
             raise ConfigError(f"--depth_bin_momentum={self.depth_bin_momentum}: must be in "
                               "[0, 1)")
+        if not 0.0 <= self.depth_range_percentile < 50.0:
+            raise ConfigError(f"--depth_range_percentile={self.depth_range_percentile}: must "
+                              "be in [0, 50)")
         if not 0.0 < self.min_depth_bin_init < self.max_depth_bin_init:
             raise ConfigError(f"--min_depth_bin_init={self.min_depth_bin_init} "
                               f"--max_depth_bin_init={self.max_depth_bin_init}: need 0 < min < "

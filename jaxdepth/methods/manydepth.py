@@ -85,6 +85,7 @@ class ManyDepthMethod(Method):
             max_depth=m.max_depth, num_depth_bins=mf.num_depth_bins,
             hypotheses_per_step=mf.hypotheses_per_step,
             matching_border=mf.matching_border, depth_bin_momentum=mf.depth_bin_momentum,
+            depth_range_percentile=mf.depth_range_percentile,
             min_depth_bin_init=mf.min_depth_bin_init, max_depth_bin_init=mf.max_depth_bin_init,
             static_camera_prob=mf.static_camera_prob, missing_frame_prob=mf.missing_frame_prob,
             freeze_step=freeze)

@@ -130,6 +130,7 @@ class ManyDepthNet(nn.Module):
     matching_border: int = cv.DEFAULT_BORDER
     hypotheses_per_step: int = 1
     depth_bin_momentum: float = 0.99
+    depth_range_percentile: float = 0.0
     min_depth_bin_init: float = 0.1
     max_depth_bin_init: float = 10.0
     static_camera_prob: float = 0.25
@@ -217,7 +218,8 @@ class ManyDepthNet(nn.Module):
         _, depth = geometry.disp_to_depth(jax.lax.stop_gradient(teacher_sig), self.min_depth,
                                           self.max_depth)
         lo, hi = update_depth_range(self.min_bin.value, self.max_bin.value, depth,
-                                    self.depth_bin_momentum, self.min_depth)
+                                    self.depth_bin_momentum, self.min_depth,
+                                    self.depth_range_percentile)
         active = self.num_updates.value < self.freeze_step
         self.min_bin.value = jnp.where(active, lo, self.min_bin.value)
         self.max_bin.value = jnp.where(active, hi, self.max_bin.value)
@@ -237,16 +239,25 @@ class ManyDepthNet(nn.Module):
                 volume.observed.astype(jnp.float32))
 
 
-def update_depth_range(min_bin, max_bin, teacher_depth, momentum=0.99, min_depth=0.1):
+def update_depth_range(min_bin, max_bin, teacher_depth, momentum=0.99, min_depth=0.1,
+                       percentile=0.0):
     """ManyDepth's adaptive range: an exponential moving average towards the batch mean of
     the per-image teacher depth range, widened by 10 % each way.
 
     min_bin, max_bin: scalars; teacher_depth: (B, H, W, 1). new_min = mean_b max(0.9 min_b,
     min_depth), new_max = mean_b 1.1 max_b; returns (momentum old + (1 - momentum) new) for
-    both.
+    both. percentile p > 0 (--depth_range_percentile, a departure from the reference):
+    min_b and max_b are the image's p-th and (100 - p)-th depth percentiles instead of its
+    extremes, so that a few teacher pixels at --min_depth (or far outliers) do not set the
+    range that all 96 hypotheses share.
     """
-    per_min = jnp.min(teacher_depth, axis=(1, 2, 3))
-    per_max = jnp.max(teacher_depth, axis=(1, 2, 3))
+    if percentile > 0:
+        flat = teacher_depth.reshape(teacher_depth.shape[0], -1)
+        per_min = jnp.percentile(flat, percentile, axis=1)
+        per_max = jnp.percentile(flat, 100.0 - percentile, axis=1)
+    else:
+        per_min = jnp.min(teacher_depth, axis=(1, 2, 3))
+        per_max = jnp.max(teacher_depth, axis=(1, 2, 3))
     new_min = jnp.mean(jnp.maximum(0.9 * per_min, min_depth))
     new_max = jnp.mean(1.1 * per_max)
     return (momentum * min_bin + (1.0 - momentum) * new_min,
