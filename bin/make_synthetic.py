@@ -25,9 +25,9 @@ def main(argv):
     del argv
     opts = make_synthetic_from_flags()
     if opts.indoor:
-        settings = dict({k: getattr(opts, k) for k in INDOOR_DEFAULTS}, seed=opts.seed)
-        if opts.room_style != "plain":     # plain rooms keep the manifest they always had
-            settings["room_style"] = opts.room_style
+        settings = synthetic_scannet.manifest_settings(
+            **{k: getattr(opts, k) for k in INDOOR_DEFAULTS}, seed=opts.seed,
+            room_style=opts.room_style)
         synthetic.prepare_output_dir(opts.out, "indoor", settings, opts.overwrite)
         synthetic.write_manifest(opts.out, "indoor", settings, complete=False)
         style = "" if opts.room_style == "plain" else f"{opts.room_style} "

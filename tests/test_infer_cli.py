@@ -196,7 +196,6 @@ def test_gradient_probe_norms_are_directional_derivatives_and_zero_where_a_term_
 
     from jaxdepth.evaluation import posterior
     from jaxdepth.evaluation.model import load_checkpoint
-    from jaxdepth.models.layers import AUGMENT_RNG
 
     root, run = vdn_run
     cfg, method, variables = load_checkpoint(str(run))
@@ -217,15 +216,9 @@ def test_gradient_probe_norms_are_directional_derivatives_and_zero_where_a_term_
     key = jax.random.key(cfg.run.seed + 1)
     jac = posterior.term_jacobian(method, batch, key)(variables)
     params = variables["params"]
-
-    def terms(p):
-        out, _ = method.model.apply({"params": p, "batch_stats": variables["batch_stats"]},
-                                    batch, train=True, mutable=["batch_stats"],
-                                    rngs={AUGMENT_RNG: key})
-        aux = method.objective(out, batch, key)[1]
-        return jnp.stack([aux["photometric"], cfg.vdn.kl_weight * aux["kl"]])
-
-    values_at = jax.jit(lambda e, d: terms(jax.tree.map(lambda p, g: p + e * g, params, d)))
+    terms = posterior.loss_terms(method, batch, key)
+    values_at = jax.jit(lambda e, d: terms(jax.tree.map(lambda p, g: p + e * g, params, d),
+                                           variables["batch_stats"]))
     values = np.asarray(values_at(0.0, jax.tree.map(jnp.zeros_like, params)))
     # Not the encoder nor the pseudo-images: freshly initialised, the pseudo-images are flat
     # colours, so every max-pool window of their encoder pass holds ties, where the network

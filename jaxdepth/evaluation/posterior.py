@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdepth.config import ConfigError
-from jaxdepth.evaluation.loader import eval_dataset, eval_loader, ordered_batches
+from jaxdepth.evaluation.loader import eval_loader
 from jaxdepth.evaluation.model import load_checkpoint
 from jaxdepth.models.layers import AUGMENT_RNG
 from jaxdepth.models.outputs import SCALE_MAX, SCALE_MIN
@@ -109,12 +109,10 @@ def parameter_group(path) -> str:
     return "/".join(names[:2]) if names[0] == "depth" else names[0]
 
 
-def term_jacobian(method, batch, key):
-    """A jitted variables -> pytree of the parameters' shape with a leading axis of 2: the
-    gradients of the photometric term and of the weighted KL (kl_weight * KL) of a VDN
-    method's objective (automask on) on one batch, in train mode as a training step computes
-    them (batch statistics; the same key for the network and the loss). One reverse pass per
-    term (`jax.jacrev` of the two-term vector)."""
+def loss_terms(method, batch, key):
+    """(params, batch_stats) -> [photometric term, kl_weight * KL] of a VDN method's objective
+    (automask on) on one batch, in train mode as a training step computes them (batch
+    statistics; the same key for the network and the loss)."""
     kl_weight = method.cfg.vdn.kl_weight
 
     def terms(params, batch_stats):
@@ -124,7 +122,13 @@ def term_jacobian(method, batch, key):
         _, aux = method.objective(outputs, batch, key)
         return jnp.stack([aux["photometric"], kl_weight * aux["kl"]])
 
-    jac = jax.jit(jax.jacrev(terms))
+    return terms
+
+
+def term_jacobian(method, batch, key):
+    """A jitted variables -> pytree of the parameters' shape with a leading axis of 2: the
+    gradients of the two `loss_terms`, one reverse pass per term (`jax.jacrev`)."""
+    jac = jax.jit(jax.jacrev(loss_terms(method, batch, key)))
     return lambda variables: jac(variables["params"], variables["batch_stats"])
 
 
@@ -144,10 +148,11 @@ def first_batch(cfg, method, data_path: str, split_file: str, batch_size: int = 
                 img_ext: str = "", num_threads: int = 2):
     """The first batch of a split with the source frames the objective warps (test-time: no
     augmentation)."""
-    dataset = eval_dataset(data_path, (cfg.data.height, cfg.data.width), split_file,
-                           method=method, frame_ids=cfg.data.frame_ids, img_ext=img_ext,
-                           load_poses=cfg.model.pose_source == "gt")
-    return next(iter(ordered_batches(dataset, batch_size, num_threads).epoch(0)))
+    loader = eval_loader(data_path, (cfg.data.height, cfg.data.width), split_file,
+                         batch_size=batch_size, num_threads=num_threads, method=method,
+                         frame_ids=cfg.data.frame_ids, img_ext=img_ext,
+                         load_poses=cfg.model.pose_source == "gt")
+    return next(iter(loader.epoch(0)))
 
 
 def gradient_probe(cfg, method, variables, data_path: str, split_file: str, *,

@@ -49,11 +49,9 @@ def ensure_synthetic(cfg: Config, progress: bool = True) -> str:
             seed=cfg.run.seed, val_scenes=max(1, n // 3),
             room_style=style, progress=progress)
         if style != "plain":   # what `check_room_style` reads back (as make_synthetic writes)
-            synthetic.write_manifest(root, "indoor", {
-                "num_sequences": n, "frames": cfg.data.synthetic_frames,
-                "width": cfg.data.synthetic_width, "height": cfg.data.synthetic_height,
-                "val_sequences": max(1, n // 3), "seed": cfg.run.seed, "room_style": style},
-                complete=True)
+            synthetic.write_manifest(root, "indoor", synthetic_scannet.manifest_settings(
+                n, cfg.data.synthetic_frames, cfg.data.synthetic_width,
+                cfg.data.synthetic_height, max(1, n // 3), cfg.run.seed, style), complete=True)
         return root
     if os.path.isfile(os.path.join(root, "splits", "train_files.txt")):
         return root

@@ -406,6 +406,18 @@ def write_scene(out_dir: str, index: int, *, num_frames: int = 120, width: int =
                 render_seconds=t_render)
 
 
+def manifest_settings(num_sequences: int, frames: int, width: int, height: int,
+                      val_sequences: int, seed: int, room_style: str = "plain") -> dict:
+    """What a folder's manifest (`driving.write_manifest`, kind "indoor") records of indoor
+    data: bin/make_synthetic.py's flag names; room_style only when not plain, so the
+    manifests of plain rooms keep the bytes they had before the styles."""
+    settings = {"num_sequences": num_sequences, "frames": frames, "width": width,
+                "height": height, "val_sequences": val_sequences, "seed": seed}
+    if room_style != "plain":
+        settings["room_style"] = room_style
+    return settings
+
+
 def write_indoor_dataset(out_dir: str, *, num_scenes: int = 6, frames_per_scene: int = 120,
                          width: int = 384, height: int = 256, seed: int = 0,
                          val_scenes: int = 2, room_style: str = "plain",
