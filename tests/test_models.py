@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 import jaxdepth.models as models
+from flax import linen as nn
 from jaxdepth.models import DepthDecoder, PoseDecoder, ResnetEncoder
-from jaxdepth.models.layers import BatchNorm, upsample_nearest2x
+from jaxdepth.models.layers import BatchNorm, conv, small_input_conv, upsample_nearest2x
 
 
 def _numpy_variables(init, *args, seed=0):
@@ -111,6 +112,54 @@ def test_encoder_train_mode_needs_mutable_stats_and_differs_from_eval():
     new = jax.tree_util.tree_leaves(upd["batch_stats"])
     assert len(old) == len(new) == 2 * 20
     assert all(not np.allclose(a, b) for a, b in zip(old, new))
+
+
+@pytest.mark.parametrize("hw,kernel,stride,pad", [((2, 3), 3, 1, 1), ((1, 2), 3, 1, 1),
+                                                  ((2, 2), 3, 2, 1), ((2, 4), 3, 1, 1),
+                                                  ((3, 5), 7, 2, 3), ((4, 6), 3, 1, 1)])
+def test_small_input_conv_equals_xla_convolution_with_gradients(hw, kernel, stride, pad):
+    """The matmul form of a convolution whose input is smaller than its kernel (and the pass-
+    through for larger inputs, (4, 6)) against lax.conv_general_dilated in float64: values,
+    input gradient and kernel gradient."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(0)
+        x = jnp.asarray(rng.normal(size=(2, *hw, 5)))
+        k = jnp.asarray(rng.normal(size=(kernel, kernel, 5, 7)))
+        dn = jax.lax.conv_dimension_numbers(x.shape, k.shape, ("NHWC", "HWIO", "NHWC"))
+        args = ((stride, stride), ((pad, pad), (pad, pad)))
+
+        def loss(f, x, k):
+            y = f(x, k, *args, dimension_numbers=dn)
+            return jnp.sum(jnp.sin(y)), y
+
+        (_, want), gw = jax.value_and_grad(functools.partial(loss, jax.lax.conv_general_dilated),
+                                           (0, 1), has_aux=True)(x, k)
+        (_, got), gg = jax.value_and_grad(functools.partial(loss, small_input_conv), (0, 1),
+                                          has_aux=True)(x, k)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    for a, b in zip(gg, gw):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+class _Conv3x3(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+        return conv(x, 16, 3, padding=1)
+
+
+def test_conv_layer_on_a_tiny_map_lowers_to_a_matmul():
+    """A 3x3 conv layer on a 2 x 3 map lowers to a dot and no convolution (XLA would swap the
+    operands of that convolution and run it as a loop nest); on a 6 x 6 map it stays a
+    convolution. The lowered StableHLO is what jaxdepth emits, before XLA's passes."""
+    def lowered(h, w):
+        x = jnp.ones((2, h, w, 8))
+        variables = _Conv3x3().init(jax.random.key(0), x)
+        return jax.jit(_Conv3x3().apply).lower(variables, x).as_text()
+
+    small, large = lowered(2, 3), lowered(6, 6)
+    assert "convolution" not in small and "dot_general" in small
+    assert "convolution" in large
 
 
 def test_upsample_nearest_matches_numpy_repeat():

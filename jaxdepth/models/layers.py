@@ -3,7 +3,9 @@
 - `BatchNorm`: batch normalisation with PyTorch's exact train-mode semantics, so weights and
   running statistics imported from PyTorch behave the same and keep evolving the same way.
 - `conv` / `reflect_conv3x3`: convolutions with explicit symmetric padding, initialised as
-  `torch.nn.Conv2d` is by default (the decoders were tuned with that initialisation).
+  `torch.nn.Conv2d` is by default (the decoders were tuned with that initialisation); a
+  convolution whose input is spatially smaller than its kernel runs as one matmul
+  (`small_input_conv`).
 - `upsample_nearest2x`: nearest-neighbour x2 upsampling by broadcasting (no gather).
 - `AUGMENT_RNG`: the rng stream of train-time randomness inside a network.
 """
@@ -36,6 +38,48 @@ def torch_default_bias_init(fan_in: int):
     return init
 
 
+def small_input_conv(inputs, kernel, window_strides, padding, lhs_dilation=None,
+                     rhs_dilation=None, dimension_numbers=None, feature_group_count=1,
+                     precision=None):
+    """`lax.conv_general_dilated` for Flax's NHWC / HWIO convolutions (the same signature and
+    result), computed as patches @ kernel when the input's spatial area is smaller than the
+    kernel's.
+
+    Why: XLA's algebraic simplifier swaps the operands of such a convolution (it treats the
+    smaller input as the filter), and XLA's CPU backend then runs the swapped, kernel-reversed
+    convolution as a plain loop nest. Measured in this jaxlib (0.12.1, 2 cores): the 3x3,
+    512-channel convolutions of ResNet's last stage on the 2 x 3 map of a 64 x 96 input took
+    ~100 ms each, and the Monodepth2 train step at 64 x 96, batch 2, took 1.03 s against
+    0.31-0.34 s at 64 x 160 or 64 x 192 (where the map is 2 x 5 or 2 x 6, nothing is
+    swapped). Gathering the kh * kw shifted taps into one (B * H' * W', kh * kw * Cin) matrix
+    makes it a matmul forward and backward. Exact up to float32 summation order.
+    Any other case (dilations, groups, larger inputs) is `lax.conv_general_dilated` itself.
+    """
+    kh, kw = kernel.shape[:2]
+    flax_layout = (dimension_numbers is not None
+                   and tuple(dimension_numbers.lhs_spec) == (0, 3, 1, 2)
+                   and tuple(dimension_numbers.rhs_spec) == (3, 2, 0, 1))
+    plain = (inputs.ndim == 4 and kernel.ndim == 4 and feature_group_count == 1
+             and all(d == 1 for d in (lhs_dilation or (1, 1)))
+             and all(d == 1 for d in (rhs_dilation or (1, 1)))
+             and not isinstance(padding, str))
+    if not (flax_layout and plain and inputs.shape[1] * inputs.shape[2] < kh * kw):
+        return jax.lax.conv_general_dilated(
+            inputs, kernel, window_strides, padding, lhs_dilation=lhs_dilation,
+            rhs_dilation=rhs_dilation, dimension_numbers=dimension_numbers,
+            feature_group_count=feature_group_count, precision=precision)
+    (pt, pb), (pl, pr) = padding
+    x = jnp.pad(inputs, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
+    b, h, w, cin = x.shape
+    sh, sw = window_strides
+    oh, ow = (h - kh) // sh + 1, (w - kw) // sw + 1
+    taps = [x[:, i:i + sh * (oh - 1) + 1:sh, j:j + sw * (ow - 1) + 1:sw, :]
+            for i in range(kh) for j in range(kw)]   # (i, j, c) order = kernel's HWI order
+    patches = jnp.concatenate(taps, axis=-1).reshape(b * oh * ow, kh * kw * cin)
+    y = jnp.dot(patches, kernel.reshape(kh * kw * cin, -1), precision=precision)
+    return y.reshape(b, oh, ow, -1)
+
+
 def conv(x: jax.Array, features: int, kernel: int, *, strides: int = 1, padding: int = 0,
          use_bias: bool = True, kernel_init=torch_default_kernel_init,
          bias_init=None, name: Optional[str] = None) -> jax.Array:
@@ -50,7 +94,7 @@ def conv(x: jax.Array, features: int, kernel: int, *, strides: int = 1, padding:
         features, (kernel, kernel), strides=(strides, strides),
         padding=((padding, padding), (padding, padding)), use_bias=use_bias,
         kernel_init=kernel_init, bias_init=bias_init or torch_default_bias_init(fan_in),
-        name=name,
+        conv_general_dilated=small_input_conv, name=name,
     )(x)
 
 
