@@ -28,8 +28,9 @@ class VDNConfig:
         1e-2, "VDN: weight of the KL term; KL and photometric term are both means over "
         "pixels, so 1 is the exact ELBO of the likelihood exp(-sum of errors)")
     sample_batch: int = setting(
-        0, "VDN: posterior samples per rematerialised lax.map chunk (0 = one vmap "
-        "over all samples; smaller values trade time for memory)")
+        1, "VDN: posterior samples per rematerialised lax.map chunk (0 = one vmap "
+        "over all samples: about 2x the memory, and slower on CPU: 2.83 against 2.59 s a "
+        "step at 64x192, batch 8, S=10)")
     scale_init: float = setting(
         0.02, "VDN: posterior scale (scaled-disparity units) the scale head starts from")
     scale_gain: float = setting(
