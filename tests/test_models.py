@@ -5,9 +5,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import linen as nn
 
 import jaxdepth.models as models
-from flax import linen as nn
 from jaxdepth.models import DepthDecoder, PoseDecoder, ResnetEncoder
 from jaxdepth.models.layers import BatchNorm, conv, small_input_conv, upsample_nearest2x
 
