@@ -175,15 +175,15 @@ def vamp_with_fixed(weight: float) -> Prior:
     component; log p(x) then falls like -z^2 / 2 and its gradient grows like 1 / sigma^2.
     Measured at initialisation on 8 synthetic driving images (kl_weight 1e-3,
     `bin/probe_posterior.py --gradients`): the weighted KL's gradient is 215x the photometric
-    gradient on the location decoder and 761x on the encoder. Within 40 steps at lr 5e-4 the depth map flattens at the near bound
-    1 / min_depth: median location 9.75 of 10 (logit 3.7), per-image spread of log
-    disparity 0.004, 10 % of the pixels and 30 % of the pseudo-image pixels at the bound
-    (pseudo logits ~16, no gradient), validation abs_rel 0.600 (one depth everywhere): a
-    network that answers every input alike makes posterior and prior agree (KL ~0). The
-    fixed component caps -log p(x) at -log(weight) - log TN(x; 0.5, 2.0): far from the
-    pseudo-images the KL acts like the fixed prior's (which trains at that rate), and near
-    them it is the VampPrior's. At weight 0.1 the ratios at initialisation fall to 5.3x and
-    16.5x (the fixed prior alone: 1.6x and 1.6x).
+    gradient on the location decoder and 761x on the encoder. Within 40 steps at lr 5e-4
+    the depth map flattens at the near bound 1 / min_depth: median location 9.75 of 10
+    (logit 3.7), per-image spread of log disparity 0.004, 10 % of the pixels and 30 % of
+    the pseudo-image pixels at the bound (pseudo logits ~16, no gradient), validation
+    abs_rel 0.600 (one depth everywhere): a network that answers every input alike makes
+    posterior and prior agree (KL ~0). The fixed component caps -log p(x) at -log(weight) -
+    log TN(x; 0.5, 2.0): far from the pseudo-images the KL acts like the fixed prior's
+    (which trains at that rate), and near them it is the VampPrior's. At weight 0.1 the
+    ratios at initialisation fall to 5.3x and 16.5x (the fixed prior alone: 1.6x and 1.6x).
     """
     log_w, log_v = math.log(weight), math.log1p(-weight)
 
