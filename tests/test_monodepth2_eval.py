@@ -227,6 +227,37 @@ def test_monodepth2_folder_evaluates_to_torch_disparities(data, md2, tmp_path):
         one_line_error(res, "encoder.pth", "PyTorch")
 
 
+def test_test_zoom_scores_zoomed_images_on_the_ground_truth_window(data, md2, tmp_path):
+    res = evaluate(f"--load_weights_folder={md2 / 'npz'}", f"--data_path={data['root']}",
+                   f"--split_file={data['split']}", "--eval_mono", "--test_zoom=0.5",
+                   "--save_pred_disps", f"--eval_out_dir={tmp_path}",
+                   f"--output={tmp_path / 'zoom.json'}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "images zoomed: the centre 0.5 of each axis" in res.stdout
+    disps = np.load(tmp_path / "disps_test_files_split.npy")
+    unzoomed = np.load(md2 / "disps.npy")
+    assert disps.shape == unzoomed.shape and not np.allclose(disps, unzoomed, rtol=0.05)
+    # Written out here: Garg's mask on the whole map, then its centre half on each axis
+    # (the 64x192 input's window is rows 16..48, columns 48..144).
+    errors = []
+    for gt, disp in zip(data["gts"], disps):
+        h, w = gt.shape
+        top, bottom, left, right = (np.array([0.40810811 * h, 0.99189189 * h,
+                                              0.03594771 * w, 0.96405229 * w]).astype(int))
+        garg = np.zeros(gt.shape, bool)
+        garg[top:bottom, left:right] = True
+        win = (slice(h // 4, 3 * h // 4), slice(w // 4, 3 * w // 4))
+        g, inside = gt[win], garg[win]
+        pred = 1 / cv2.resize(disp, (g.shape[1], g.shape[0]))
+        mask = inside & (g > 1e-3) & (g < 80)
+        p, g = pred[mask], g[mask]
+        p = p * np.median(g) / np.median(p)
+        errors.append(md2_errors(g, np.clip(p, 1e-3, 80)))
+    want = {k: float(np.mean([e[k] for e in errors])) for k in errors[0]}
+    rows = json.loads((tmp_path / "zoom.json").read_text())
+    assert_rows_close(rows["model (median scaling)"], want, rtol=1e-4)
+
+
 def test_post_process_stereo_and_inference_match_torch(data, md2, tmp_path):
     # bin/convert_weights.py's conversion of the folder is accepted as well
     conv = tmp_path / "converted"

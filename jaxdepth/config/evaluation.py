@@ -58,6 +58,11 @@ class EvaluateFlags:
     moving_objects: bool = setting(False, "synthetic data: errors on moving-object pixels vs "
                                    "the static scene, and on frames with / without moving "
                                    "objects (also <output>_moving.json)")
+    test_zoom: float = setting(1.0, "zoom every test image as the training's zoom "
+                               "augmentation does: keep this centre fraction of each axis, "
+                               "resize it back, and score on the same window of the ground "
+                               "truth (1 = no zoom; does a metric model read its scale off the "
+                               "image content?)")
     # Monodepth2's evaluation flags (options.py), same meaning.
     load_weights_folder: Optional[str] = setting(
         None, "Monodepth2: the model to evaluate (same as --checkpoint): a Monodepth2 weights "

@@ -230,6 +230,14 @@ def flip_horizontal(images: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(images[..., ::-1, :])
 
 
+def crop_window(height: int, width: int, frac_x: float, frac_y: float):
+    """(x0, y0, w_crop, h_crop) of `zoom_crop`'s centre crop of an (height, width) image:
+    w_crop = round(frac_x W) clipped to [1, W], x0 = (W - w_crop) // 2 (likewise y)."""
+    cw = int(np.clip(round(frac_x * width), 1, width))
+    ch = int(np.clip(round(frac_y * height), 1, height))
+    return (width - cw) // 2, (height - ch) // 2, cw, ch
+
+
 def zoom_crop(images: np.ndarray, K: np.ndarray, frac_x: float, frac_y: float,
               labels: Sequence[np.ndarray] = ()):
     """Centre-crops fractions (frac_x, frac_y) of every frame and resizes back to (H, W).
@@ -240,9 +248,7 @@ def zoom_crop(images: np.ndarray, K: np.ndarray, frac_x: float, frac_y: float,
     Returns (images, K, labels).
     """
     height, width = images.shape[-3:-1]
-    cw = int(np.clip(round(frac_x * width), 1, width))
-    ch = int(np.clip(round(frac_y * height), 1, height))
-    x0, y0 = (width - cw) // 2, (height - ch) // 2
+    x0, y0, cw, ch = crop_window(height, width, frac_x, frac_y)
     out = np.stack([resize_image(np.ascontiguousarray(f[y0:y0 + ch, x0:x0 + cw]), width, height)
                     for f in images])
     sx, sy = width / cw, height / ch

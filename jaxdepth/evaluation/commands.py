@@ -64,7 +64,7 @@ def evaluate(opts: EvaluateFlags) -> None:
         plot_prefix=os.path.basename(stem) + "_sparsification" if stem else "sparsification",
         materials=opts.materials, multiframe=opts.multiframe,
         moving_objects=opts.moving_objects, batch_size=opts.batch_size, img_ext=opts.img_ext,
-        num_threads=opts.num_workers)
+        num_threads=opts.num_workers, zoom=opts.test_zoom)
     if opts.split == "benchmark" and not opts.split_file:
         out = os.path.join(opts.out_dir, "benchmark_predictions")
         require_writable("eval_out_dir", out, is_dir=True)

@@ -28,7 +28,7 @@ from jaxdepth.evaluation import uncertainty as evu
 from jaxdepth.evaluation.model import load_model
 from jaxdepth.evaluation.predict import predict_maps, predict_split, supports_post_process
 from jaxdepth.evaluation.protocol import (evaluate_predictions, format_table,
-                                          resize_disparity_to_depth)
+                                          resize_disparity_to_depth, zoomed_ground_truth)
 from jaxdepth.training.datasets import split_file as training_split_file
 
 # Monodepth2's stereo models: training baseline 0.1 vs KITTI's 0.54 m (evaluate_depth.py).
@@ -65,6 +65,10 @@ class DepthEvaluation:
     fully observed pixels: its argmin depth, and the model's depth on the same pixels;
     moving_objects (synthetic data): errors on moving-object pixels vs the static scene and
     the rows of frames with / without moving objects ('moving', `moving.evaluate_moving`).
+    zoom < 1: the model sees every test image centre-cropped to that fraction of each axis
+    and resized back (`predict.zoomed_batch`, the training's zoom augmentation) and is scored
+    on the same window of the ground truth (`protocol.zoomed_ground_truth`): a model that
+    reads its scale off the image content predicts the magnified scene nearer.
     """
     checkpoint: str = ""
     data_path: str = ""
@@ -90,6 +94,7 @@ class DepthEvaluation:
     img_ext: str = ""
     num_threads: int = 2
     progress: bool = True
+    zoom: float = 1.0
 
 
 # ----------------------------------------------------------------------------- files
@@ -228,6 +233,9 @@ def table_title(described: List[str], req: DepthEvaluation, num_images: int, cro
     factor = float(req.pred_depth_scale_factor)
     if factor != 1.0:
         protocol.append(f"depth x {factor:g}")
+    if req.zoom < 1.0:
+        protocol.append(f"images zoomed: the centre {req.zoom:g} of each axis resized back, "
+                        "scored on that window of the ground truth")
     head = "\n".join(f"evaluated: {d}" for d in described) + "\n"
     return head + (f"{os.path.basename(req.split_file)}: {num_images} images, {req.gt} ground "
                    f"truth{' ' + os.path.abspath(req.gt_file) if req.gt_file else ''}"
@@ -248,6 +256,13 @@ def _check_request(req: DepthEvaluation) -> None:
                                or req.post_process):
         raise ValueError("--uncertainty, --multiframe, --moving_objects and --post_process "
                          "need a model (--checkpoint / --load_weights_folder)")
+    if not 0.0 < req.zoom <= 1.0:
+        raise ValueError(f"--test_zoom={req.zoom:g}: the kept fraction of each image axis, "
+                         "in (0, 1]")
+    if req.zoom < 1.0 and (not req.checkpoint or req.ext_disp or req.multiframe
+                           or req.moving_objects or req.baselines):
+        raise ValueError("--test_zoom zooms the images a model sees: give --checkpoint, and not "
+                         "--ext_disp_to_eval, --multiframe, --moving_objects or --baselines")
     if req.ext_disp_indices and not req.ext_disp:
         raise ValueError("--eval_eigen_to_benchmark selects maps of --ext_disp_to_eval: give "
                          "the file (a model is evaluated on --eval_split eigen_benchmark "
@@ -277,10 +292,12 @@ def _predict(req: DepthEvaluation, cfg: Config, method, variables):
         maps = predict_maps(*args, required=("disp", "uncertainty"), batch_size=req.batch_size,
                             img_ext=req.img_ext, progress=req.progress,
                             num_threads=req.num_threads, load_material=req.materials,
-                            load_depth_gt="improved" if req.materials else False)
+                            load_depth_gt="improved" if req.materials else False,
+                            zoom=req.zoom)
         return maps["disp"], maps, {}
     disps = predict_split(*args, req.batch_size, req.img_ext, req.progress,
-                          post_process=req.post_process, num_threads=req.num_threads)
+                          post_process=req.post_process, num_threads=req.num_threads,
+                          zoom=req.zoom)
     return disps, {}, {}
 
 
@@ -331,7 +348,11 @@ def evaluate_checkpoint(req: DepthEvaluation) -> Dict:
     if req.save_pred_disps:
         save_disparities(req.save_pred_disps, disps if disps is not None else ext)
 
-    crop = "garg" if req.gt == "velodyne" else None
+    named_crop = crop = "garg" if req.gt == "velodyne" else None
+    if req.zoom < 1.0:  # the crop goes into the ground truth's zoomed window
+        gts = [zoomed_ground_truth(g, req.zoom, (cfg.data.height, cfg.data.width), crop)
+               for g in gts]
+        crop = None
     preds, ext_preds = (_depths(d, gts, req.pred_depth_scale_factor) for d in (disps, ext))
     scalings = ("median", "none") if req.scaling == "both" else (req.scaling,)
     rows = depth_rows(gts, {"model": preds, "ext_disp": ext_preds}, crop, scalings)
@@ -347,7 +368,7 @@ def evaluate_checkpoint(req: DepthEvaluation) -> Dict:
         cv_rows, mf_info = mfe.cost_volume_rows(gts, preds, mf_info, crop, scalings[0])
         rows.update(cv_rows)
 
-    sections = [format_table(rows, table_title(described, req, len(gts), crop))]
+    sections = [format_table(rows, table_title(described, req, len(gts), named_crop))]
     if mf_info:
         sections.append(mfe.describe(mf_info))
     plots = []

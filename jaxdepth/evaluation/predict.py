@@ -1,7 +1,8 @@
 """The one prediction path of the split evaluations: a method run over every line of a split
 at its training resolution, returning the maps its `predict_batch` gives (scaled 'disp',
 'depth', and 'uncertainty' / VDN's 'scale' where the method has them), optionally with
-Monodepth2's flip post-processing and the material / dense ground-truth maps of the loader."""
+Monodepth2's flip post-processing, the zoom of the test images, and the material / dense
+ground-truth maps of the loader."""
 from __future__ import annotations
 
 from typing import Dict, Optional, Sequence
@@ -11,6 +12,7 @@ from tqdm.auto import tqdm
 
 from jaxdepth import methods
 from jaxdepth.config import Config
+from jaxdepth.data import augment
 from jaxdepth.evaluation.loader import eval_loader
 
 
@@ -45,18 +47,41 @@ def _predict_post_processed(method, variables, batch) -> Dict[str, np.ndarray]:
     return {"disp": post_process_disparity(d[:n], d[n:, :, ::-1]).astype(np.float32)[..., None]}
 
 
+def zoomed_batch(batch, frac: float):
+    """`batch` with every sample's frames centre-cropped to `frac` of each axis and resized
+    back, K updated and the label maps (superpixels, material, depth_gt) cropped with them:
+    the training's zoom augmentation (`augment.zoom_crop`) at a fixed fraction, for testing
+    whether a model reads its scale off the image content. The smoothness pyramid is
+    dropped (prediction does not read it)."""
+    labels = [name for name in ("superpixels", "material", "depth_gt")
+              if getattr(batch, name) is not None]
+    out = {name: [] for name in ("images", "images_aug", "K", *labels)}
+    for b in range(len(batch.images)):
+        maps = [getattr(batch, name)[b] for name in labels]
+        images, K, maps = augment.zoom_crop(batch.images[b], batch.K[b], frac, frac, maps)
+        out["images"].append(images)
+        out["images_aug"].append(augment.zoom_crop(batch.images_aug[b], batch.K[b], frac,
+                                                   frac)[0])
+        out["K"].append(K)
+        for name, m in zip(labels, maps):
+            out[name].append(m)
+    arrays = {name: np.stack(v).astype(getattr(batch, name).dtype) for name, v in out.items()}
+    return batch._replace(pyramid=(), **arrays)
+
+
 def predict_maps(method, variables, cfg: Config, data_path: str, split_file: str, *,
                  required: Sequence[str] = ("disp",), keys: Optional[Sequence[str]] = None,
                  batch_size: int = 4, img_ext: str = "", progress: bool = True,
                  post_process: bool = False, num_threads: int = 2, load_material=False,
-                 load_depth_gt=False) -> Dict[str, list]:
+                 load_depth_gt=False, zoom: float = 1.0) -> Dict[str, list]:
     """Maps (H, W) at the training resolution for every line of a split, in split order.
 
     Returns the maps `method.predict_batch` gives (only `keys` of them when given; the names
     in `required` must be among them), plus 'material' / 'depth_gt' when asked (the ground
     truth as the loader gives it, nearest-neighbour resized to the training size).
     post_process: the disparity is Monodepth2's flip-and-average (`post_process_disparity`),
-    for methods that predict from the image alone (`supports_post_process`)."""
+    for methods that predict from the image alone (`supports_post_process`).
+    zoom < 1: every batch goes through `zoomed_batch` first (maps of the zoomed images)."""
     if post_process and not supports_post_process(method):
         raise ValueError(f"--post_process: not available for --method={cfg.loss.method} (its "
                          "prediction reads more of the batch than the image)")
@@ -67,6 +92,8 @@ def predict_maps(method, variables, cfg: Config, data_path: str, split_file: str
     out: Dict[str, list] = {}
     for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress, desc="predict",
                       unit="batch"):
+        if zoom != 1.0:
+            batch = zoomed_batch(batch, zoom)
         if post_process:
             pred = _predict_post_processed(method, variables, batch)
         else:
@@ -87,9 +114,10 @@ def predict_maps(method, variables, cfg: Config, data_path: str, split_file: str
 
 def predict_split(method, variables, cfg: Config, data_path: str, split_file: str,
                   batch_size: int = 4, img_ext: str = "", progress: bool = True,
-                  post_process: bool = False, num_threads: int = 2) -> list:
+                  post_process: bool = False, num_threads: int = 2, zoom: float = 1.0) -> list:
     """Scaled disparity (H, W) at the training resolution for every line of a split
-    (`predict_maps`' 'disp'); post_process: Monodepth2's flip-and-average."""
+    (`predict_maps`' 'disp'); post_process: Monodepth2's flip-and-average; zoom: of the
+    images (`zoomed_batch`)."""
     return predict_maps(method, variables, cfg, data_path, split_file, keys=("disp",),
                         batch_size=batch_size, img_ext=img_ext, progress=progress,
-                        post_process=post_process, num_threads=num_threads)["disp"]
+                        post_process=post_process, num_threads=num_threads, zoom=zoom)["disp"]

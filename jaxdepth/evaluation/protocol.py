@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from jaxdepth import metrics
+from jaxdepth.data.augment import crop_window
 
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
@@ -20,6 +21,25 @@ def resize_disparity_to_depth(disp: np.ndarray, shape) -> np.ndarray:
     h, w = shape
     d = cv2.resize(np.asarray(disp, np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
     return 1.0 / np.maximum(d, 1e-8)
+
+
+def zoomed_ground_truth(gt: np.ndarray, frac: float, image_size, crop: Optional[str]):
+    """The ground truth of a test image zoomed by `frac` (`predict.zoomed_batch`): the
+    protocol's crop ('garg' / 'eigen' / None) applied to the whole map first (its pixels
+    outside set to 0, unknown), then the window that `augment.crop_window` takes of the
+    (H, W) = `image_size` network input, scaled to the map's size. The zoomed image's
+    predicted depth is then compared on it with no further crop (`crop=None`): the same
+    pixels, seen magnified."""
+    gt = np.asarray(gt)
+    if crop is not None:
+        inside = {"garg": metrics.garg_crop_mask, "eigen": metrics.eigen_crop_mask}[crop]
+        gt = np.where(inside(*gt.shape), gt, 0).astype(gt.dtype)
+    height, width = image_size
+    x0, y0, cw, ch = crop_window(height, width, frac, frac)
+    gh, gw = gt.shape
+    rows = slice(round(y0 * gh / height), round((y0 + ch) * gh / height))
+    cols = slice(round(x0 * gw / width), round((x0 + cw) * gw / width))
+    return np.ascontiguousarray(gt[rows, cols])
 
 
 def evaluate_predictions(gts, pred_depths, crop: Optional[str], scaling: str) -> Dict:
