@@ -127,7 +127,7 @@ OWN_FLAG = {"train.py": "--batch_size", "evaluate.py": "--ext_disp_to_eval",
             "export_gt_depth.py": "--split_file", "make_synthetic.py": "--kind",
             "convert_weights.py": "--input", "reconstruct.py": "--scene",
             "precompute_superpixels.py": "--data_path", "demo_core.py": "--downsample",
-            "probe_posterior.py": "--max_images"}
+            "probe_posterior.py": "--max_images", "plane_sweep.py": "--strides"}
 
 
 @pytest.mark.parametrize("script", sorted(p.name for p in (REPO / "bin").glob("*.py")))

@@ -269,6 +269,41 @@ class ProbePosteriorFlags:
 
 
 @dataclass(frozen=True)
+class PlaneSweepFlags:
+    """bin/plane_sweep.py: the split, the resolution and the depth hypotheses of the
+    ground-truth-pose plane sweep (the ceiling of a two-frame cost volume)."""
+    data_path: Optional[str] = setting(None, "KITTI raw root (or synthetic data root).",
+                                       required=True)
+    split_file: Optional[str] = setting(None, "Split file; its lines with a previous frame "
+                                        "are swept.", required=True)
+    height: int = setting(192, "Image height the sweep starts from (a training --height).")
+    width: int = setting(640, "Image width the sweep starts from (a training --width).")
+    strides: tuple = setting(("4", "1"), "Sweep at (height, width) / each of these (4: "
+                             "ManyDepth's cost-volume resolution).")
+    num_bins: int = setting(96, "Depth hypotheses, linear in depth.")
+    min_depth: float = setting(1.0, "Nearest hypothesis (m).")
+    max_depth: float = setting(80.0, "Farthest hypothesis (m).")
+    gt: str = setting("velodyne", "Ground truth: velodyne scans (Garg crop) or improved / dense "
+                      "PNGs.", choices=("velodyne", "improved"))
+    batch_size: int = setting(4, "Batch size.")
+    img_ext: str = setting("", "Image extension (default: detected).")
+    output: str = setting("", "Also write the rows as JSON here.")
+    progress: bool = setting(True, "Show progress bars.")
+
+    @property
+    def stride_values(self) -> tuple:
+        """--strides as positive integers (app.UsageError naming the flag otherwise)."""
+        try:
+            values = tuple(int(k) for k in self.strides)
+        except ValueError:
+            values = ()
+        if not values or min(values) < 1:
+            raise app.UsageError(f"--strides={','.join(self.strides)}: expected positive "
+                                 "integers, e.g. 4,1")
+        return values
+
+
+@dataclass(frozen=True)
 class ReconstructFlags:
     """bin/reconstruct.py: the checkpoint, the ScanNet scene, fusion and scoring."""
     checkpoint: Optional[str] = setting(None, "Run directory or checkpoint folder.",

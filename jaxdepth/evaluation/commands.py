@@ -10,7 +10,7 @@ from typing import Sequence
 
 from jaxdepth.config import Config, ConfigError, require_writable
 from jaxdepth.config.evaluation import (EvaluateFlags, EvaluatePoseFlags, InferFlags,
-                                        ProbePosteriorFlags, ReconstructFlags)
+                                        PlaneSweepFlags, ProbePosteriorFlags, ReconstructFlags)
 from jaxdepth.data.io import atomic_open
 from jaxdepth.data.splits import EIGEN_TO_BENCHMARK_IDS, shipped_split_file, splits_dir
 from jaxdepth.evaluation.depth import (DepthEvaluation, benchmark_predictions,
@@ -137,3 +137,41 @@ def probe_posterior(opts: ProbePosteriorFlags) -> None:
         _write_json(opts.output, result)
         print(f"wrote {opts.output}")
 
+
+
+def plane_sweep(opts: PlaneSweepFlags) -> None:
+    """bin/plane_sweep.py: the table of the ground-truth-pose plane sweep's argmin depth on
+    its fully observed pixels, per stride, metric and median-scaled (and --output JSON)."""
+    from jaxdepth.evaluation import multiframe as mfe
+    from jaxdepth.evaluation.depth import ground_truth
+    from jaxdepth.evaluation.protocol import evaluate_predictions, format_table
+
+    strides = opts.stride_values
+    require_writable("output", opts.output)
+    gts = ground_truth(opts.data_path, opts.split_file, opts.gt)
+    crop = "garg" if opts.gt == "velodyne" else None
+    rows, observed = {}, {}
+    for stride in strides:
+        volumes = mfe.gt_pose_plane_sweep(
+            opts.data_path, opts.split_file, (opts.height, opts.width), stride=stride,
+            num_bins=opts.num_bins, min_depth=opts.min_depth, max_depth=opts.max_depth,
+            batch_size=opts.batch_size, img_ext=opts.img_ext, progress=opts.progress)
+        _, masked, argmins, frac = mfe.cost_volume_ground_truth(gts, volumes)
+        if not masked:
+            raise ConfigError(f"--split_file={opts.split_file}: no line has its previous frame")
+        name = f"1/{stride}: {opts.height // stride}x{opts.width // stride}"
+        observed[name] = frac
+        for scaling in ("none", "median"):
+            rows[f"{name} ({scaling})"] = evaluate_predictions(masked, argmins, crop, scaling)
+    title = (f"ground-truth-pose plane sweep of the RGB images, {opts.num_bins} depths "
+             f"{opts.min_depth:g}-{opts.max_depth:g} m, on "
+             f"{os.path.basename(opts.split_file)}'s {len(masked)} frames with a previous "
+             f"frame, {opts.gt} ground truth{', Garg crop' if crop else ''}, at each "
+             "resolution's fully observed pixels (" +
+             ", ".join(f"{n}: {100 * f:.1f} %" for n, f in observed.items()) + ")")
+    print(format_table(rows, title))
+    if opts.output:
+        _write_json(opts.output, {"rows": {k: {m: float(v) for m, v in r.items()}
+                                           for k, r in rows.items()},
+                                  "observed_fraction": observed})
+        print(f"wrote {opts.output}")

@@ -5,6 +5,9 @@ Every test frame whose previous frame exists is predicted by the multi-frame net
 that frame as the cost volume's lookup; a frame at the start of a sequence (frame index 0,
 or no file for index - 1) falls back to the single-frame teacher. The fallbacks are counted
 and named, so the protocol of a reported number is explicit.
+
+`gt_pose_plane_sweep` is the ceiling of any such cost volume on a dataset: the same plane
+sweep on the RGB images themselves with the ground-truth poses (bin/plane_sweep.py).
 """
 from __future__ import annotations
 
@@ -15,7 +18,10 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
+from jaxdepth import cost_volume
 from jaxdepth.config import Config
+from jaxdepth.data.augment import resize_image
+from jaxdepth.data.calib import scale_intrinsics
 from jaxdepth.data.splits import read_split_file
 from jaxdepth.evaluation.loader import eval_dataset, ordered_batches
 from jaxdepth.evaluation.protocol import evaluate_predictions
@@ -115,3 +121,56 @@ def describe(info: dict) -> str:
                  f"{100 * info['observed_fraction']:.1f} % of pixels whose every depth "
                  "hypothesis was observed (1/4 resolution)")
     return line
+
+
+def gt_pose_plane_sweep(data_path: str, split_file: str, size, *, stride: int = 4,
+                        num_bins: int = cost_volume.DEFAULT_NUM_BINS, min_depth: float = 1.0,
+                        max_depth: float = 80.0, batch_size: int = 4, img_ext: str = "",
+                        progress: bool = True):
+    """The plane sweep of ManyDepth's cost volume (`cost_volume.build_cost_volume`: L1
+    matching, linear depth hypotheses, 2-pixel borders) run on the RGB images of every split
+    line with its previous frame, with the ground-truth pose (target -> frame -1) in place of
+    the pose network's, at size = (H, W) divided by `stride` (4: the cost volume's feature
+    resolution; the images area-resized, K for that resize). Its argmin depth is what the
+    best possible features and poses could read off two frames at that resolution.
+
+    Returns per split line (argmin depth (h, w), fully observed (h, w) bool), or None for a
+    line without its previous frame: `predict_split_multiframe`'s 'cost_volume' layout, for
+    `cost_volume_ground_truth` / `cost_volume_rows`.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    lines, _ = read_split_file(split_file)
+    height, width = size
+    h, w = height // stride, width // stride
+    if h < 8 or w < 8:
+        raise ValueError(f"plane sweep: {height}x{width} / {stride} = {h}x{w} is too small")
+    probe = eval_dataset(data_path, size, split_lines=lines, img_ext=img_ext, check_files=False)
+    idx = [i for i, ln in enumerate(lines) if _has_previous(probe, ln)]
+    volumes: List = [None] * len(lines)
+    if not idx:
+        return volumes
+    loader = ordered_batches(eval_dataset(data_path, size, split_lines=[lines[i] for i in idx],
+                                          frame_ids=(0, -1), img_ext=img_ext, load_poses=True),
+                             batch_size)
+
+    @jax.jit
+    def sweep(target, lookup, K, T):
+        depths = jnp.broadcast_to(cost_volume.depth_hypotheses(min_depth, max_depth, num_bins),
+                                  (target.shape[0], num_bins))
+        cv = cost_volume.build_cost_volume(target, lookup, K, T, depths)
+        return cost_volume.argmin_depth(cv.cost, depths)[..., 0], cv.observed[..., 0]
+
+    out = []
+    for batch in tqdm(loader.epoch(0), total=len(loader), disable=not progress,
+                      desc=f"plane sweep 1/{stride}", unit="batch"):
+        frames = [[resize_image(f, w, h) for f in sample] for sample in batch.images]
+        target = np.stack([f[0] for f in frames]).astype(np.float32)
+        lookup = np.stack([f[1] for f in frames]).astype(np.float32)
+        K = scale_intrinsics(batch.K, (width, height), (w, h)).astype(np.float32)
+        depth, observed = jax.device_get(sweep(target, lookup, K, batch.poses_gt[:, 1]))
+        out.extend(zip(depth, observed))
+    for i, vol in zip(idx, out):
+        volumes[i] = vol
+    return volumes
