@@ -38,14 +38,15 @@ def test_all_flagfiles_parse_and_synthetic_variants_share_the_demo_budget():
     for name in ("synthetic_velocity.flags", "synthetic_g2s.flags", "synthetic_multiframe.flags",
                  "synthetic_planes.flags", "synthetic_vdn.flags"):
         for group, field in same:
-            if (name, field) in (("synthetic_velocity.flags", "num_epochs"),
-                                 ("synthetic_vdn.flags", "learning_rate")):
+            if field == "learning_rate" and name in ("synthetic_vdn.flags",
+                                                     "synthetic_velocity.flags"):
                 continue   # the documented exceptions, checked below
             assert cfgs[name][group][field] == demo[group][field], (name, field)
-    assert cfgs["synthetic_velocity.flags"]["scale"]["velocity_weight"] == 0.1
-    # The velocity run needs 30 epochs to become metric (the config's comment); its plain
-    # comparison run is the demo with --num_epochs=30.
-    assert cfgs["synthetic_velocity.flags"]["optim"]["num_epochs"] == 30
+    velocity = cfgs["synthetic_velocity.flags"]["scale"]
+    assert velocity["velocity_weight"] == 0.1
+    # The heavier start that makes the translation metric early (the config's comment).
+    assert velocity["velocity_warmup_epochs"] == 4 and velocity["velocity_warmup_weight"] == 1.0
+    assert cfgs["synthetic_velocity.flags"]["optim"]["learning_rate"] == 1e-4
     # The VampPrior trains only at the paper's 1e-4 here; the fixed prior keeps the demo's.
     assert cfgs["synthetic_vdn.flags"]["optim"]["learning_rate"] == 1e-4
     assert (cfgs["synthetic_vdn_fixed_prior.flags"]["optim"]["learning_rate"]
