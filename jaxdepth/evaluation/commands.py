@@ -13,11 +13,14 @@ from jaxdepth.config.evaluation import (EvaluateFlags, EvaluatePoseFlags, InferF
                                         PlaneSweepFlags, ProbePosteriorFlags, ReconstructFlags)
 from jaxdepth.data.io import atomic_open
 from jaxdepth.data.splits import EIGEN_TO_BENCHMARK_IDS, shipped_split_file, splits_dir
+from jaxdepth.evaluation import multiframe as mfe
 from jaxdepth.evaluation.depth import (DepthEvaluation, benchmark_predictions,
-                                       evaluate_after_training, evaluate_checkpoint)
+                                       evaluate_after_training, evaluate_checkpoint,
+                                       ground_truth)
 from jaxdepth.evaluation.infer import infer as infer_images, list_images
 from jaxdepth.evaluation.pose import evaluate_pose_checkpoint
 from jaxdepth.evaluation.posterior import format_probe, probe_checkpoint
+from jaxdepth.evaluation.protocol import evaluate_predictions, format_table
 from jaxdepth.evaluation.reconstruct import reconstruct_scene
 from jaxdepth.training import loop
 
@@ -142,10 +145,6 @@ def probe_posterior(opts: ProbePosteriorFlags) -> None:
 def plane_sweep(opts: PlaneSweepFlags) -> None:
     """bin/plane_sweep.py: the table of the ground-truth-pose plane sweep's argmin depth on
     its fully observed pixels, per stride, metric and median-scaled (and --output JSON)."""
-    from jaxdepth.evaluation import multiframe as mfe
-    from jaxdepth.evaluation.depth import ground_truth
-    from jaxdepth.evaluation.protocol import evaluate_predictions, format_table
-
     strides = opts.stride_values
     require_writable("output", opts.output)
     gts = ground_truth(opts.data_path, opts.split_file, opts.gt)

@@ -15,6 +15,8 @@ import os
 from typing import Dict, List, Optional
 
 import cv2
+import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -138,9 +140,6 @@ def gt_pose_plane_sweep(data_path: str, split_file: str, size, *, stride: int = 
     line without its previous frame: `predict_split_multiframe`'s 'cost_volume' layout, for
     `cost_volume_ground_truth` / `cost_volume_rows`.
     """
-    import jax
-    import jax.numpy as jnp
-
     lines, _ = read_split_file(split_file)
     height, width = size
     h, w = height // stride, width // stride
