@@ -9,7 +9,8 @@ from flax import linen as nn
 
 import jaxdepth.models as models
 from jaxdepth.models import DepthDecoder, PoseDecoder, ResnetEncoder
-from jaxdepth.models.layers import BatchNorm, conv, small_input_conv, upsample_nearest2x
+from jaxdepth.models.layers import (BatchNorm, conv, restoring_sigmoid, small_input_conv,
+                                    upsample_nearest2x)
 
 
 def _numpy_variables(init, *args, seed=0):
@@ -198,6 +199,87 @@ def test_depth_decoder_custom_head_applies_activation_to_conv_output():
     for o in outs:
         np.testing.assert_array_equal(o[..., 3:], np.clip(o[..., :3], -0.1, 0.1))
     assert float(jnp.abs(outs[0][..., :3]).max()) > 0.1  # the clip was active somewhere
+
+
+def test_restoring_sigmoid_is_the_sigmoid_with_the_gradient_of_a_penalty_beyond_the_bound():
+    """Forward: the sigmoid bit for bit. Gradient: that of the second formulation
+    sigmoid(z) + strength / 2 relu(|z| - bound)^2 written out and differentiated by jax, and
+    (inside the band) the plain sigmoid's; at z = +-30 the plain gradient is < 1e-12 and the
+    pull is strength (30 - bound) toward the band."""
+    bound, strength = 12.0, 1e-3
+    with jax.enable_x64(True):
+        z = jnp.linspace(-40.0, 40.0, 801, dtype=jnp.float64)
+        w = jnp.cos(z)  # a cotangent that is not constant
+        np.testing.assert_array_equal(restoring_sigmoid(z, bound, strength), jax.nn.sigmoid(z))
+
+        def explicit(z):
+            return jnp.sum(w * jax.nn.sigmoid(z)) + strength / 2 * jnp.sum(
+                jax.nn.relu(jnp.abs(z) - bound) ** 2)
+
+        g = jax.grad(lambda z: jnp.sum(w * restoring_sigmoid(z, bound, strength)))(z)
+        want = jax.grad(explicit)(z)
+        plain = jax.grad(lambda z: jnp.sum(w * jax.nn.sigmoid(z)))(z)
+        g0 = {z0: float(jax.grad(lambda z: restoring_sigmoid(z, bound, strength))(
+            jnp.float64(z0))) for z0 in (-30.0, 30.0)}
+        plain0 = float(jax.grad(jax.nn.sigmoid)(jnp.float64(30.0)))
+    np.testing.assert_allclose(g, want, rtol=1e-12, atol=1e-300)
+    inside = np.abs(np.asarray(z)) <= bound
+    np.testing.assert_allclose(np.asarray(g)[inside], np.asarray(plain)[inside], rtol=1e-13)
+    assert plain0 < 1e-12
+    for z0, g_z0 in g0.items():
+        assert g_z0 == pytest.approx(np.sign(z0) * strength * (30.0 - bound), rel=1e-9)
+
+
+def test_restoring_head_pulls_a_saturated_decoder_back_and_the_flag_builds_it():
+    """A decoder whose disparity heads start saturated (bias -25: every pixel at the far
+    bound): with the plain sigmoid the heads' biases get no gradient (< 1e-9); with the
+    restoring sigmoid each head's bias gets -strength * sum over its pixels of (|z| - bound),
+    the analytic pull, and its outputs are unchanged. --disp_restoring_bound builds it into
+    Monodepth2's network; it is refused for other methods and for a bad value."""
+    from jaxdepth import methods
+    from jaxdepth.config import Config, ConfigError, replace, validate
+
+    bound, strength = 12.0, 1e-3
+    feats = _features(jax.random.key(3), b=1, h=32, w=64)
+    results = {}
+    for name, act in (("plain", nn.sigmoid),
+                      ("restoring", functools.partial(restoring_sigmoid, bound=bound,
+                                                      strength=strength))):
+        dec = DepthDecoder(activation=act, head_bias=-25.0)
+        v = _numpy_variables(dec.init, feats)
+        v = {"params": {**v["params"], **{f"head_{s}": {
+            "kernel": v["params"][f"head_{s}"]["kernel"] * 0.01,
+            "bias": jnp.full((1,), -25.0)} for s in range(4)}}}
+
+        def loss(params):
+            outs = dec.apply({"params": params}, feats)
+            return sum(jnp.mean((o - 0.3) ** 2) for o in outs), outs
+
+        (_, outs), grads = jax.jit(jax.value_and_grad(loss, has_aux=True))(v["params"])
+        results[name] = (outs, grads)
+    # the heads' logits: the same parameters through a decoder whose heads are the identity
+    logits = jax.jit(DepthDecoder(activation=lambda y: y).apply)(v, feats)
+    outs_p, grads_p = results["plain"]
+    outs_r, grads_r = results["restoring"]
+    for s in range(4):
+        np.testing.assert_array_equal(outs_r[s], outs_p[s])
+        assert float(jnp.abs(grads_p[f"head_{s}"]["bias"]).max()) < 1e-9
+        assert float(logits[s].max()) < -bound
+        want = -strength * float(jnp.sum(jnp.abs(logits[s]) - bound))
+        assert float(grads_r[f"head_{s}"]["bias"][0]) == pytest.approx(want, rel=1e-4)
+
+    cfg = validate(replace(Config(), model=dict(disp_restoring_bound=bound, pose_num_layers=0)))
+    act = methods.get(cfg).model.activation
+    assert act.func is restoring_sigmoid and act.keywords == dict(bound=bound,
+                                                                 strength=strength)
+    assert methods.get(validate(Config())).model.activation is nn.sigmoid
+    for bad, msg in ((dict(model=dict(disp_restoring_bound=-1.0)), "--disp_restoring_bound=-1.0"),
+                     (dict(model=dict(disp_restoring_bound=12.0, disp_restoring_strength=0.0)),
+                      "a strength > 0"),
+                     (dict(model=dict(disp_restoring_bound=12.0), loss=dict(method="vdn")),
+                      "only for --method=monodepth2")):
+        with pytest.raises(ConfigError, match=msg):
+            validate(replace(Config(), **bad))
 
 
 def test_depth_decoder_rejects_sizes_not_multiple_of_32():

@@ -127,6 +127,14 @@ class ModelConfig:
         0.0, "monodepth2 / vdn: initialise the disparity (location) heads' bias so that "
         "a fresh network predicts about this depth (metres; 0 = Monodepth2's "
         "initialisation, where the sigmoid starts at 0.5, i.e. about 2 min_depth)")
+    disp_restoring_bound: float = setting(
+        0.0, "monodepth2: a disparity-head logit beyond +-this value gets a gradient back "
+        "toward it (models.layers.restoring_sigmoid; the outputs stay the plain sigmoid's). "
+        "Guards training from random weights against the state where the whole map sits at "
+        "--min_depth or --max_depth with no gradient. 0 = off (Monodepth2); 12 reaches "
+        "within 0.6 % of both depth bounds at the default range")
+    disp_restoring_strength: float = setting(
+        1e-3, "the pull per unit of logit beyond --disp_restoring_bound, per pixel")
 
     def validate(self, cfg: Config) -> None:
         """Encoders, depth range, scales."""
@@ -146,6 +154,13 @@ class ModelConfig:
         """The initial depth and the pose source, against the method (and the scale terms
         that supervise the pose network)."""
         method = cfg.loss.method
+        if self.disp_restoring_bound < 0 or self.disp_restoring_strength <= 0:
+            raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound} "
+                              f"--disp_restoring_strength={self.disp_restoring_strength}: need "
+                              "a bound >= 0 (0 = off) and a strength > 0")
+        if self.disp_restoring_bound and method != "monodepth2":
+            raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound}: only for "
+                              f"--method=monodepth2, not {method}")
         if self.init_depth and method not in ("monodepth2", "vdn"):
             raise ConfigError(f"--init_depth={self.init_depth}: only for --method=monodepth2 / "
                               "vdn")

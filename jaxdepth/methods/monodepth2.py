@@ -8,9 +8,14 @@ and the training pictures show that disparity and the automask.
 """
 from __future__ import annotations
 
+import functools
+
+from flax import linen as nn
+
 from jaxdepth import geometry, photometric
 from jaxdepth.config import Config, replace
 from jaxdepth.methods.base import Method, register
+from jaxdepth.models.layers import restoring_sigmoid
 from jaxdepth.models.monodepth2_net import Monodepth2Net
 from jaxdepth.models.pretrained import apply_imagenet_weights
 from jaxdepth.objectives import monodepth2 as md2
@@ -21,6 +26,16 @@ def init_depth_bias(cfg: Config):
     m = cfg.model
     return geometry.depth_to_logit(m.init_depth, m.min_depth, m.max_depth) if m.init_depth \
         else None
+
+
+def disp_activation(cfg: Config):
+    """The disparity heads' activation: the sigmoid, or with --disp_restoring_bound the
+    sigmoid whose saturated logits keep a gradient back toward range."""
+    m = cfg.model
+    if not m.disp_restoring_bound:
+        return nn.sigmoid
+    return functools.partial(restoring_sigmoid, bound=m.disp_restoring_bound,
+                             strength=m.disp_restoring_strength)
 
 
 def weights_folder_config(info: dict) -> Config:
@@ -44,7 +59,8 @@ class Monodepth2Method(Method):
         m = cfg.model
         return Monodepth2Net(frame_ids=tuple(cfg.data.frame_ids), num_layers=m.num_layers,
                              pose_num_layers=m.pose_num_layers, scales=tuple(m.scales),
-                             pose_net=m.pose_source == "net", head_bias=init_depth_bias(cfg))
+                             pose_net=m.pose_source == "net", head_bias=init_depth_bias(cfg),
+                             activation=disp_activation(cfg))
 
     def build_objective(self, cfg: Config):
         return md2.make_objective(cfg)

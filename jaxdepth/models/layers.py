@@ -7,10 +7,13 @@
   convolution whose input is spatially smaller than its kernel runs as one matmul
   (`small_input_conv`).
 - `upsample_nearest2x`: nearest-neighbour x2 upsampling by broadcasting (no gather).
+- `restoring_sigmoid`: the sigmoid in the forward pass whose saturated inputs keep a gradient
+  back toward range (an opt-in guard against the disparity heads' absorbing state).
 - `AUGMENT_RNG`: the rng stream of train-time randomness inside a network.
 """
 from __future__ import annotations
 
+import functools
 from typing import Optional
 
 import jax
@@ -118,6 +121,34 @@ def upsample_nearest2x(x: jax.Array) -> jax.Array:
     b, h, w, c = x.shape
     x = jnp.broadcast_to(x[:, :, None, :, None, :], (b, h, 2, w, 2, c))
     return x.reshape(b, 2 * h, 2 * w, c)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2))
+def restoring_sigmoid(z: jax.Array, bound: float, strength: float) -> jax.Array:
+    """sigmoid(z), exactly, with the gradient of sigmoid(z) + strength / 2 relu(|z| - bound)^2
+    per element: inside |z| <= bound the plain sigmoid's, beyond it a pull of
+    strength (|z| - bound) back toward the band.
+
+    The hazard it names: a sigmoid head whose logits run past ~15 has a gradient below 1e-6,
+    so a disparity map that reaches its depth bound everywhere (within a few dozen steps from
+    random weights at a high learning rate) never leaves it. The penalty acts on the gradient
+    only: the outputs are the plain sigmoid's, so a model trained with it is a plain
+    Monodepth2 model. It is a sum over elements, so each saturated pixel gets the same pull
+    at any batch size or resolution."""
+    return jax.nn.sigmoid(z)
+
+
+def _restoring_sigmoid_fwd(z, bound, strength):
+    s = jax.nn.sigmoid(z)
+    return s, (z, s)
+
+
+def _restoring_sigmoid_bwd(bound, strength, residuals, g):
+    z, s = residuals
+    return (g * s * (1.0 - s) + strength * jnp.sign(z) * jax.nn.relu(jnp.abs(z) - bound),)
+
+
+restoring_sigmoid.defvjp(_restoring_sigmoid_fwd, _restoring_sigmoid_bwd)
 
 
 class BatchNorm(nn.Module):

@@ -93,10 +93,11 @@ class Monodepth2Net(nn.Module):
     scales: Sequence[int] = (0, 1, 2, 3)
     pose_net: bool = True
     head_bias: Optional[float] = None  # initial disparity-head bias (`geometry.depth_to_logit`)
+    activation: Callable = nn.sigmoid  # the disparity heads' (`layers.restoring_sigmoid`)
 
     def setup(self):
         self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
-                              head_bias=self.head_bias)
+                              head_bias=self.head_bias, activation=self.activation)
         if self.pose_net:
             self.pose = PoseNet(num_layers=self.pose_num_layers)
 
