@@ -273,6 +273,9 @@ def test_restoring_head_pulls_a_saturated_decoder_back_and_the_flag_builds_it():
     assert act.func is restoring_sigmoid and act.keywords == dict(bound=bound,
                                                                  strength=strength)
     assert methods.get(validate(Config())).model.activation is nn.sigmoid
+    # the collapse warning's hint names the flag until it is set
+    assert "--disp_restoring_bound=12" in methods.get(validate(Config())).collapse_hint()
+    assert methods.get(cfg).collapse_hint() == ""
     for bad, msg in ((dict(model=dict(disp_restoring_bound=-1.0)), "--disp_restoring_bound=-1.0"),
                      (dict(model=dict(disp_restoring_bound=12.0, disp_restoring_strength=0.0)),
                       "a strength > 0"),

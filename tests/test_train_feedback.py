@@ -150,6 +150,7 @@ def test_cli_reports_data_devices_compiles_and_one_collapse_warning(tmp_path):
     assert warnings[0].startswith("WARNING: depth collapse at step 1: 100% of pixels at the "
                                   "maximum depth"), warnings[0]
     assert "--learning_rate" in warnings[0] and "--automask_warmup_epochs" in warnings[0]
+    assert "--disp_restoring_bound=12" in warnings[0]   # Monodepth2's own hint
     # the progress bar (stderr) said "compiling" and, after the warning, "depth collapsed"
     assert "train: compiling (automask warm-up, no automask)" in res.stderr
     assert "train: compiling (automask on)" in res.stderr

@@ -65,6 +65,12 @@ class Monodepth2Method(Method):
     def build_objective(self, cfg: Config):
         return md2.make_objective(cfg)
 
+    def collapse_hint(self) -> str:
+        if self.cfg.loss.method != "monodepth2" or self.cfg.model.disp_restoring_bound:
+            return ""
+        return ("From random weights, --disp_restoring_bound=12 keeps a gradient back from the "
+                "depth bounds (README, \"Depth at a bound\").")
+
     def load_pretrained(self, state, cfg: Config, teacher=None):
         """Replaces both encoders' parameters with ImageNet weights from --weights_init."""
         if not cfg.model.weights_init:
