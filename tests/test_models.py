@@ -276,11 +276,16 @@ def test_restoring_head_pulls_a_saturated_decoder_back_and_the_flag_builds_it():
     # the collapse warning's hint names the flag until it is set
     assert "--disp_restoring_bound=12" in methods.get(validate(Config())).collapse_hint()
     assert methods.get(cfg).collapse_hint() == ""
+    # VDN: the location heads (of the images and of the VampPrior's pseudo-images), not the
+    # scale heads
+    vdn = methods.get(validate(replace(cfg, loss=dict(method="vdn"))))
+    assert vdn.model.activation.func is restoring_sigmoid
+    assert vdn.model.second_activation is not vdn.model.activation
     for bad, msg in ((dict(model=dict(disp_restoring_bound=-1.0)), "--disp_restoring_bound=-1.0"),
                      (dict(model=dict(disp_restoring_bound=12.0, disp_restoring_strength=0.0)),
                       "a strength > 0"),
-                     (dict(model=dict(disp_restoring_bound=12.0), loss=dict(method="vdn")),
-                      "only for --method=monodepth2")):
+                     (dict(model=dict(disp_restoring_bound=12.0), loss=dict(method="planes")),
+                      "only for --method=monodepth2 / vdn")):
         with pytest.raises(ConfigError, match=msg):
             validate(replace(Config(), **bad))
 

@@ -128,7 +128,8 @@ class ModelConfig:
         "a fresh network predicts about this depth (metres; 0 = Monodepth2's "
         "initialisation, where the sigmoid starts at 0.5, i.e. about 2 min_depth)")
     disp_restoring_bound: float = setting(
-        0.0, "monodepth2: a disparity-head logit beyond +-this value gets a gradient back "
+        0.0, "monodepth2 / vdn: a disparity (location) head logit beyond +-this value gets "
+        "a gradient back "
         "toward it (models.layers.restoring_sigmoid; the outputs stay the plain sigmoid's). "
         "Guards training from random weights against the state where the whole map sits at "
         "--min_depth or --max_depth with no gradient. 0 = off (Monodepth2); 12 reaches "
@@ -158,9 +159,9 @@ class ModelConfig:
             raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound} "
                               f"--disp_restoring_strength={self.disp_restoring_strength}: need "
                               "a bound >= 0 (0 = off) and a strength > 0")
-        if self.disp_restoring_bound and method != "monodepth2":
+        if self.disp_restoring_bound and method not in ("monodepth2", "vdn"):
             raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound}: only for "
-                              f"--method=monodepth2, not {method}")
+                              f"--method=monodepth2 / vdn, not {method}")
         if self.init_depth and method not in ("monodepth2", "vdn"):
             raise ConfigError(f"--init_depth={self.init_depth}: only for --method=monodepth2 / "
                               "vdn")

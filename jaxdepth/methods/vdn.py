@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from jaxdepth import geometry, truncnorm
 from jaxdepth.config import Config
 from jaxdepth.methods.base import register
-from jaxdepth.methods.monodepth2 import Monodepth2Method, init_depth_bias
+from jaxdepth.methods.monodepth2 import Monodepth2Method, disp_activation, init_depth_bias
 from jaxdepth.models.vdn_net import VDNNet
 from jaxdepth.objectives import vdn
 
@@ -34,7 +34,8 @@ class VDNMethod(Monodepth2Method):
         return VDNNet(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
                       pose_num_layers=cfg.model.pose_num_layers, scales=tuple(cfg.model.scales),
                       num_pseudo_inputs=k, second_activation=vdn.scale_head(cfg),
-                      pose_net=cfg.model.pose_source == "net", head_bias=init_depth_bias(cfg))
+                      pose_net=cfg.model.pose_source == "net", head_bias=init_depth_bias(cfg),
+                      activation=disp_activation(cfg))
 
     def build_objective(self, cfg: Config):
         return vdn.make_objective(cfg)

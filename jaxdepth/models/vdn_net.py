@@ -67,13 +67,14 @@ class TwoHeadDepthNet(nn.Module):
     scales: Sequence[int] = (0, 1, 2, 3)
     second_activation: Callable = clip_scale
     head_bias: Optional[float] = None  # initial location-head bias (`geometry.depth_to_logit`)
+    activation: Callable = nn.sigmoid  # the location heads' (`layers.restoring_sigmoid`)
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         feats = ResnetEncoder(num_layers=self.num_layers, name="encoder")(x, train=train)
         ch = encoder_channels(self.num_layers)
         disps = DepthDecoder(num_ch_enc=ch, scales=tuple(self.scales), head_bias=self.head_bias,
-                             name="decoder")(feats)
+                             activation=self.activation, name="decoder")(feats)
         second = DepthDecoder(num_ch_enc=ch, scales=tuple(self.scales),
                               activation=self.second_activation, name="scale_decoder")(feats)
         return tuple(disps), tuple(second)
@@ -93,11 +94,12 @@ class VDNNet(nn.Module):
     second_activation: Callable = clip_scale
     pose_net: bool = True
     head_bias: Optional[float] = None
+    activation: Callable = nn.sigmoid
 
     def setup(self):
         self.depth = TwoHeadDepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
                                      second_activation=self.second_activation,
-                                     head_bias=self.head_bias)
+                                     head_bias=self.head_bias, activation=self.activation)
         if self.pose_net:
             self.pose = PoseNet(num_layers=self.pose_num_layers)
         if self.num_pseudo_inputs > 0:
