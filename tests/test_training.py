@@ -166,9 +166,12 @@ SHARDED = textwrap.dedent("""
     np.testing.assert_allclose(l4, l1, rtol=1e-12)
     for a, b in zip(jax.tree.leaves(b1), jax.tree.leaves(b4)):
         np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-14)
-    # updated float32 parameters: equal up to float32 rounding of p - g
+    # updated float32 parameters: equal up to float32 rounding of p - g, i.e. an ulp of the
+    # leaf's largest magnitude before or after the step (a zero-initialised leaf is -g after
+    # it, and its float32 rounding may flip one ulp between the two reduction orders)
     for a, b, p in zip(jax.tree.leaves(q1), jax.tree.leaves(q4), jax.tree.leaves(p0)):
-        np.testing.assert_allclose(b, a, rtol=0, atol=2 * np.spacing(np.abs(p).max()))
+        scale = max(np.abs(p).max(), np.abs(a).max())
+        np.testing.assert_allclose(b, a, rtol=0, atol=2 * np.spacing(scale))
     changed = sum(int(np.sum(a != p)) for a, p in zip(jax.tree.leaves(q1), jax.tree.leaves(p0)))
     assert changed > 0
     print("SHARDED_OK")

@@ -381,7 +381,9 @@ def test_the_collapse_warning_points_a_vdn_run_at_the_probe_and_the_bounded_prio
     bounded = methods.get(config.replace(base, vdn=dict(prior_fixed_weight=0.1))).collapse_hint()
     fixed = methods.get(config.replace(base, vdn=dict(prior="fixed"))).collapse_hint()
     assert "probe_posterior" in bounded and "--prior_fixed_weight" not in bounded + fixed
-    assert methods.get(config.replace(base, loss=dict(method="monodepth2"))).collapse_hint() == ""
+    # Monodepth2's own hint (tests/test_models.py) is not VDN's
+    md2 = methods.get(config.replace(base, loss=dict(method="monodepth2"))).collapse_hint()
+    assert "probe_posterior" not in md2 and "--prior_fixed_weight" not in md2
     line = collapse.collapse_warning(7, "constant depth", vamp)
     assert line.startswith("WARNING: depth collapse at step 7: constant depth.")
     assert line.endswith(" " + vamp) and collapse.collapse_warning(7, "x").endswith("show it.")
