@@ -24,6 +24,9 @@ METHODS = ("monodepth2", "vdn", "photometric_uncertainty", "discrete", "self_tea
            "manydepth")
 # Methods whose objective takes the source poses from `objectives.monodepth2.POSE_SOURCES`.
 GT_POSE_METHODS = ("monodepth2", "vdn")
+# The methods whose disparity (location) heads are Monodepth2's sigmoid heads: --init_depth
+# and --disp_restoring_bound act on them.
+SIGMOID_HEAD_METHODS = ("monodepth2", "vdn")
 # --sampling values: the keys of `jaxdepth.geometry.SAMPLING` (kept jax-free here).
 SAMPLING_MODES = ("centers", "monodepth2_torch13")
 # --synthetic_room_style values: `jaxdepth.data.synthetic.indoor.ROOM_STYLES` (kept free of
@@ -159,10 +162,10 @@ class ModelConfig:
             raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound} "
                               f"--disp_restoring_strength={self.disp_restoring_strength}: need "
                               "a bound >= 0 (0 = off) and a strength > 0")
-        if self.disp_restoring_bound and method not in ("monodepth2", "vdn"):
+        if self.disp_restoring_bound and method not in SIGMOID_HEAD_METHODS:
             raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound}: only for "
                               f"--method=monodepth2 / vdn, not {method}")
-        if self.init_depth and method not in ("monodepth2", "vdn"):
+        if self.init_depth and method not in SIGMOID_HEAD_METHODS:
             raise ConfigError(f"--init_depth={self.init_depth}: only for --method=monodepth2 / "
                               "vdn")
         if self.init_depth and not self.min_depth < self.init_depth < self.max_depth:
