@@ -129,6 +129,35 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data_root, tmp_path, 
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(variables))
 
 
+
+@pytest.mark.slow
+@pytest.mark.parametrize("loss", [dict(method="monodepth2"), dict(method="vdn")])
+def test_initialisation_at_llvm_o1_gives_the_default_compiles_bits(data_root, loss):
+    """init_state compiles at -O1 for speed; the state must be bit for bit the -O3 one."""
+    import optax
+
+    from jaxdepth import methods
+    from jaxdepth.training import step as S
+
+    cfg = tiny_config(data_root, "/tmp/unused", loss=loss)
+    batch = next(iter(datasets.build_loaders(cfg).train.epoch(0)))
+    m = methods.get(cfg)
+    opt = optax.adam(1e-4)
+    init = S._state_init_fn(m.model, opt)
+    spec = S.batch_spec(batch)
+    before = jax.config.read("jax_disable_most_optimizations")   # the suite's -O0 (conftest)
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        fast = S.init_state(m.model, opt, jax.random.key(3), batch)
+        default = jax.jit(lambda k: init(k, S._zeros_like_spec(spec)))(jax.random.key(3))
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
+    leaves = jax.tree_util.tree_leaves_with_path(default)
+    assert len(leaves) > 100
+    for (path, a), b in zip(leaves, jax.tree.leaves(fast)):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), jax.tree_util.keystr(path)
+
+
 SHARDED = textwrap.dedent("""
     import sys
     import jax

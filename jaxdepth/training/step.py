@@ -19,6 +19,11 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from jaxdepth.models.layers import AUGMENT_RNG
 
 
+# The initialisation runs once and is mostly random-number fusions (~1000 for two ResNet-18s):
+# LLVM's -O1 compiles it ~2.7x faster than the default -O3 and gives the same bits (tested).
+INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
+
+
 def make_mesh(devices=None):
     """A 1-D ``data`` mesh over all (global) devices."""
     devices = jax.devices() if devices is None else devices
@@ -58,7 +63,9 @@ def init_state(model, optimizer, key, sample_batch, mesh=None):
     spec = batch_spec(sample_batch)
     out = shardings(mesh)[0] if mesh is not None else None
     init = _state_init_fn(model, optimizer)
-    return jax.jit(lambda k: init(k, _zeros_like_spec(spec)), out_shardings=out)(key)
+    fn = jax.jit(lambda k: init(k, _zeros_like_spec(spec)), out_shardings=out)
+    return fn.lower(key).compile(compiler_options=INIT_COMPILER_OPTIONS)(key)
+
 
 
 def abstract_state(model, optimizer, sample_batch, mesh=None):
