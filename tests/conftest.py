@@ -1,8 +1,17 @@
-"""Shared test set-up: CPU backend, a persistent compilation cache, quiet hypothesis."""
+"""Shared test set-up: CPU backend, LLVM at -O0, a persistent compilation cache, quiet
+hypothesis.
+
+Most of the suite's time is compiling small steps that then run a few times, so the tests
+compile as `jax_disable_most_optimizations` does (XLA's LLVM back end at -O0, without its
+expensive passes: the same HLO, compiled ~40 % faster, run ~2x slower). The subprocesses of
+the CLI tests inherit it through the environment. JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the
+suite as users' programs are compiled.
+"""
 import os
 import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
 from hypothesis import settings  # noqa: E402
