@@ -104,6 +104,11 @@ def test_reconstruct_cli_sweeps_uncertainty_and_writes_everything(root, tmp_path
     assert summary["scaling"] == "none" and len(summary["frames"]) == 4   # 0, 10, 20, 30
     assert "ause_abs_rel" in summary["uncertainty_metrics"]
     assert float(rows[3]["fscore"]) > 0.9        # GT depth, every 10th frame, 5 cm voxels
+    check = summary["pixel_check"]                # the synthetic rooms carry material ids
+    assert "per-pixel check" in res.stdout and "floor" in check["materials"]
+    assert np.isfinite(check["all"]["spearman"]) and check["all"]["pixel_share"] == 1.0
+    shares = [r["pixel_share"] for n, r in check["materials"].items() if n != "textureless"]
+    np.testing.assert_allclose(sum(shares), 1.0)
 
 
 def test_reconstruct_monocular_rows_without_uncertainty(root, md2_run, tmp_path):
@@ -144,6 +149,49 @@ def test_keep_mask_keeps_the_least_uncertain_fraction():
     assert abs(mask.sum() - want.sum()) <= 1 and not (mask & ~valid).any()
     assert unc[mask].max() <= unc[valid & ~mask].min()
 
+
+
+def _ranks(x):
+    r = np.empty(len(x))
+    r[np.argsort(x)] = np.arange(len(x))
+    return r
+
+
+def test_pixel_check_rows_against_a_loop_and_ranks():
+    from jaxdepth.evaluation.reconstruct import pixel_check
+
+    rng = np.random.default_rng(1)
+    shape = (3, 12, 16)
+    gt = rng.uniform(1.0, 5.0, shape) * (rng.random(shape) > 0.1)     # 0: no ground truth
+    err = rng.normal(0, 0.3, shape)
+    depth = gt + err
+    unc = np.abs(err) + rng.uniform(0, 0.2, shape)                     # ranks the errors
+    valid = rng.random(shape) > 0.15
+    material = rng.integers(1, 5, shape)         # floor, ceiling, wall_textured, wall_blank
+    names = ("none", "floor", "ceiling", "wall_textured", "wall_blank")
+    out = pixel_check(depth, gt, unc, valid, material, names=names,
+                      textureless=("ceiling", "wall_blank", "pillar"))
+    sel = valid & (gt > 0)
+    med = np.median(unc[sel])
+    groups = {n: sel & (material == i) for i, n in enumerate(names) if i}
+    groups["textureless"] = sel & np.isin(material, (2, 4))
+    groups["all pixels"] = sel
+    assert sorted(out["materials"]) == sorted(set(groups) - {"all pixels"})
+    for name, m in groups.items():
+        row = out["all"] if name == "all pixels" else out["materials"][name]
+        e, g, u = np.abs(depth[m] - gt[m]), gt[m], unc[m]
+        np.testing.assert_allclose(row["pixel_share"], m.sum() / sel.sum())
+        np.testing.assert_allclose(row["abs_rel"], np.mean(e / g))
+        np.testing.assert_allclose(row["rmse"], np.sqrt(np.mean(e ** 2)))
+        np.testing.assert_allclose(row["relative_uncertainty"], np.median(u) / med)
+        # Spearman = Pearson correlation of the ranks (continuous data: no ties)
+        np.testing.assert_allclose(row["spearman"], np.corrcoef(_ranks(u), _ranks(e))[0, 1],
+                                   rtol=1e-10)
+        assert row["spearman"] > 0.5
+    # without uncertainty: the error columns only; without materials: the "all" row only
+    bare = pixel_check(depth, gt, None, valid)
+    assert bare["materials"] == {} and "spearman" not in bare["all"]
+    np.testing.assert_allclose(bare["all"]["abs_rel"], out["all"]["abs_rel"])
 
 @pytest.mark.parametrize("changes, message", [
     (dict(model=dict(pose_source="oracle")), "--pose_source=oracle"),

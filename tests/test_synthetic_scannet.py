@@ -4,6 +4,7 @@ the first, the GT depth back-projected with the GT poses lies on the GT mesh, wa
 source with poses_gt reproduces the target, and fusing the GT depth rebuilds the mesh."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -14,6 +15,7 @@ import trimesh
 
 from jaxdepth.config import sections
 from jaxdepth.data import scannet
+from jaxdepth.data.synthetic import ambiguous
 from jaxdepth.data.synthetic import indoor as synthetic_scannet
 from jaxdepth.data.synthetic import render
 from jaxdepth.data.synthetic import textures as tx
@@ -196,7 +198,7 @@ def test_default_style_is_plain_and_writes_the_same_files(root, tmp_path):
                                            width=W, height=H, seed=3, val_scenes=1,
                                            room_style="plain", progress=False)
     omitted, plain = files_of(root), files_of(str(tmp_path))
-    assert sorted(omitted) == sorted(plain) and len(omitted) == 2 * (3 * FRAMES + 5) + 2
+    assert sorted(omitted) == sorted(plain) and len(omitted) == 2 * (4 * FRAMES + 5) + 2
     for rel in omitted:
         assert omitted[rel] == plain[rel], rel
     rng = np.random.default_rng([3, 0, 7])
@@ -355,3 +357,63 @@ def test_training_config_generates_its_room_style(tmp_path):
     unrecorded = replace(Config(), data=dict(data, data_path=str(tmp_path / "direct")))
     with pytest.raises(ConfigError, match="--synthetic_room_style=ambiguous: .* holds plain"):
         ensure_synthetic(unrecorded, progress=False)
+
+
+# ------------------------------------------------------------------ material ids
+
+def material_points(root, scene_index):
+    """(points (P, 3) world, ids (P,)) of every 4th frame of a scene: the GT depth
+    back-projected (independent reader) and the material PNG's ids at the same pixels."""
+    folder = os.path.join(root, synthetic_scannet.scene_name(scene_index))
+    poses, depth, K = load_scene_files(folder)
+    pts, ids = [], []
+    for i in range(0, len(poses), 4):
+        mat = cv2.imread(os.path.join(folder, "material", f"{i}.png"), cv2.IMREAD_UNCHANGED)
+        assert mat.dtype == np.uint8 and mat.shape == depth[i].shape
+        pts.append(backproject(depth[i], K, poses[i]))
+        ids.append(mat[depth[i] > 0])
+    return np.concatenate(pts), np.concatenate(ids)
+
+
+@pytest.mark.parametrize("style", ["plain", "ambiguous"])
+def test_material_ids_label_the_surface_each_pixel_shows(root, ambiguous_root, style):
+    """Back-projected with the GT depth, a pixel labelled floor lies on the floor plane, a
+    wall's on a wall plane, furniture's on a furniture box, a piece's on a piece of its
+    kind; these camera paths never look up to the ceiling."""
+    names = synthetic_scannet.MATERIALS
+    seen = set()
+    for index, (_, size, furniture, pieces, _) in enumerate(rooms(style, count=2)):
+        pts, ids = material_points(root if style == "plain" else ambiguous_root, index)
+        seen |= {names[i] for i in np.unique(ids)}
+        assert 0 not in ids                   # a closed room: every pixel sees a surface
+        floor = ids == names.index("floor")
+        assert floor.mean() > 0.05 and np.percentile(np.abs(pts[floor, 2]), 99) < 0.005
+        walls = np.isin(ids, [names.index("wall_blank"), names.index("wall_textured")])
+        to_wall = np.min(np.abs(np.stack([pts[:, 0], size[0] - pts[:, 0], pts[:, 1],
+                                          size[1] - pts[:, 1]])), 0)
+        assert walls.mean() > 0.1 and np.percentile(to_wall[walls], 99) < 0.005
+        boxes = np.isin(ids, [names.index(n) for n in ("furniture_textured",
+                                                        "furniture_blank", "poster", "rug")])
+        if boxes.any():
+            on = np.any([on_box(pts[boxes], lo, hi) for lo, hi in furniture], 0)
+            assert on.mean() > 0.99
+        for kind in {names[i] for i in np.unique(ids)} & set(ambiguous.PIECE_KINDS):
+            sel = ids == names.index(kind)
+            on = np.any([on_box(pts[sel], p.lo, p.hi) for p in pieces if p.kind == kind], 0)
+            assert on.mean() > 0.99, (kind, on.mean())
+    assert "furniture_textured" in seen
+    kinds = seen & set(ambiguous.PIECE_KINDS)
+    assert (len(kinds) >= 2) if style == "ambiguous" else not kinds, kinds
+
+
+def test_scannet_reader_reads_the_material_ids(root, tmp_path):
+    scene = scannet.ScanNetScene(os.path.join(root, "scene0000_00"))
+    assert scene.has_materials
+    ids = scene.read_material(5)
+    assert ids.dtype == np.int32 and ids.shape == (H, W)
+    raw = cv2.imread(scene.material_path(5), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(ids, raw)
+    copy = shutil.copytree(scene.path, tmp_path / scene.name)   # the fixture stays whole
+    os.remove(copy / "material" / "5.png")
+    with pytest.raises(scannet.MissingFrameError, match="material"):
+        scannet.ScanNetScene(copy).read_material(5)

@@ -8,6 +8,8 @@ Layout of one scene folder `<root>/<scene>/`:
     intrinsic/intrinsic_color.txt   4 x 4, for the colour resolution
     intrinsic/intrinsic_depth.txt   4 x 4, for the depth resolution
     <scene>_vh_clean_2.ply          the ground-truth mesh
+    material/<i>.png                optional, not in ScanNet: uint8 surface ids on the colour
+                                    grid (jaxdepth's synthetic rooms; `read_material`)
 
 Protocol (VDN §4.1): every 10th frame is a target; its sources are the
 nearest frames backward and forward in time (searching outward from the target) whose pose
@@ -217,6 +219,21 @@ class ScanNetScene:
 
     def pose_path(self, i: int) -> str:
         return os.path.join(self.path, "pose", f"{int(i)}.txt")
+
+    def material_path(self, i: int) -> str:
+        """`material/<i>.png`: surface ids, written by jaxdepth's synthetic rooms only."""
+        return os.path.join(self.path, "material", f"{int(i)}.png")
+
+    @property
+    def has_materials(self) -> bool:
+        return os.path.isdir(os.path.join(self.path, "material"))
+
+    def read_material(self, i: int) -> np.ndarray:
+        """(H, W) int32 surface ids on the colour grid (`synthetic.indoor.MATERIALS`)."""
+        path = self.material_path(i)
+        if not os.path.isfile(path):
+            raise MissingFrameError("no material ids for this frame", path)
+        return io.read_label_png(path)
 
     def read_color(self, i: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB at native resolution; i is the file number."""

@@ -17,6 +17,11 @@ is fused too, as the reference row. Every mesh is scored against the scene's
 `<scene>_vh_clean_2.ply` with `recon.metrics.mesh_prf` (precision, recall, F at eps), and
 the kept pixels' 2D depth RMSE is reported beside it. Pixels beyond `max_fuse_depth` are
 integrated in no row (Open3D's depth_trunc).
+
+The per-pixel check (`pixel_check`) says whether the uncertainty marks the errors: Spearman's
+rank correlation of the uncertainty with |depth - gt| over the fused pixels, and, for scenes
+with material ids (jaxdepth's synthetic rooms), the errors, the relative uncertainty and the
+same correlation per surface material and for the textureless surfaces as a group.
 """
 from __future__ import annotations
 
@@ -25,16 +30,19 @@ import json
 import os
 from typing import Dict, Optional, Sequence
 
+import cv2
 import numpy as np
 import trimesh
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from scipy import stats
 from tqdm.auto import tqdm
 
 from jaxdepth import metrics
 from jaxdepth.data.augment import resize_image
 from jaxdepth.data.calib import scale_intrinsics
 from jaxdepth.data.scannet import ScanNetScene, depth_to_image_grid
+from jaxdepth.data.synthetic import indoor
 from jaxdepth.evaluation import uncertainty as evu
 from jaxdepth.evaluation.model import load_checkpoint
 from jaxdepth.recon import metrics as mesh_metrics, tsdf
@@ -98,8 +106,10 @@ def predict_scene(method, variables, cfg, scene: ScanNetScene, frame_stride: int
 
     Returns frames (N,) file numbers, poses (N, 4, 4) camera-to-world, K (3, 3) of the
     (H, W) training grid, depth (N, H, W) metres (scaled), uncertainty (N, H, W) or None,
-    gt (N, H, W) metres (0 = unknown), ratio (N,) the scale factors applied (1 for 'none'),
-    raw_ratio (N,) median(gt) / median(pred) before any scaling, skipped_invalid_pose.
+    gt (N, H, W) metres (0 = unknown), material (N, H, W) int32 surface ids (nearest
+    neighbour onto the grid) or None where the scene has none, ratio (N,) the scale factors
+    applied (1 for 'none'), raw_ratio (N,) median(gt) / median(pred) before any scaling,
+    skipped_invalid_pose.
     """
     if frame_stride < 1:
         raise ValueError(f"--frame_stride={frame_stride}: must be >= 1")
@@ -110,7 +120,7 @@ def predict_scene(method, variables, cfg, scene: ScanNetScene, frame_stride: int
         raise ValueError(f"{scene.path}: no frame with a valid pose among every "
                          f"{frame_stride}th frame")
     K = None
-    images, gts = [], []
+    images, gts, materials = [], [], []
     for p in tqdm(keep, disable=not progress, desc="read frames", unit="frame"):
         rgb = scene.read_color(scene.frame_index[p])
         if K is None:
@@ -118,6 +128,9 @@ def predict_scene(method, variables, cfg, scene: ScanNetScene, frame_stride: int
         images.append(resize_image(rgb, w, h).astype(np.float32) / np.float32(255.0))
         gts.append(depth_to_image_grid(scene.read_depth(scene.frame_index[p]), scene.K_depth,
                                        K, w, h))
+        if scene.has_materials:
+            ids = scene.read_material(scene.frame_index[p]).astype(np.uint8)
+            materials.append(cv2.resize(ids, (w, h), interpolation=cv2.INTER_NEAREST))
     images, gt = np.stack(images), np.stack(gts)
     outs: Dict[str, list] = {"depth": [], "uncertainty": []}
     for s in tqdm(range(0, len(images), batch_size), disable=not progress, desc="predict",
@@ -138,8 +151,9 @@ def predict_scene(method, variables, cfg, scene: ScanNetScene, frame_stride: int
     depth = depth * ratio[:, None, None].astype(np.float32)
     if unc is not None:
         unc = unc * (ratio ** 2)[:, None, None].astype(np.float32)
+    material = np.stack(materials).astype(np.int32) if materials else None
     return dict(frames=scene.frame_index[keep], poses=scene.poses[keep], K=K, depth=depth,
-                uncertainty=unc, gt=gt, ratio=ratio, raw_ratio=raw,
+                uncertainty=unc, gt=gt, material=material, ratio=ratio, raw_ratio=raw,
                 skipped_invalid_pose=int(len(positions) - len(keep)))
 
 
@@ -164,6 +178,65 @@ def depth_errors_2d(pred, gt, mask) -> Dict[str, float]:
             "abs_rel_2d": float(np.mean(np.abs(d - g) / g))}
 
 
+def _pixel_row(err, gt, unc, unc_median, share) -> Dict[str, float]:
+    row = {"pixel_share": share, "abs_rel": float(np.mean(err / gt)),
+           "rmse": float(np.sqrt(np.mean(err ** 2)))}
+    if unc is not None:
+        row["relative_uncertainty"] = float(np.median(unc) / unc_median)
+        row["spearman"] = (float(stats.spearmanr(unc, err)[0])
+                           if len(err) >= 10 and np.ptp(unc) > 0 and np.ptp(err) > 0
+                           else float("nan"))
+    return row
+
+
+def pixel_check(depth, gt, uncertainty, valid, material=None,
+                names: Sequence[str] = indoor.MATERIALS,
+                textureless: Sequence[str] = indoor.TEXTURELESS_MATERIALS) -> Dict:
+    """Where the errors are and whether the uncertainty marks them, over the pixels of
+    `valid` (N, H, W) with gt > 0.
+
+    Each row: pixel_share, abs_rel and rmse of depth against gt; with an uncertainty also
+    relative_uncertainty (the rows' median over the whole set's median) and spearman (rank
+    correlation of the uncertainty with |depth - gt|; nan under 10 pixels or for a constant).
+    Returns {"all": row, "materials": {name: row}} where material (N, H, W) ids index
+    `names`; the group "textureless" pools the `textureless` names present.
+    """
+    sel = valid & (gt > 0)
+    err = np.abs(depth[sel].astype(np.float64) - gt[sel])
+    g = gt[sel].astype(np.float64)
+    unc = None if uncertainty is None else uncertainty[sel].astype(np.float64)
+    med = None if unc is None else float(np.median(unc)) if len(unc) else float("nan")
+    out = {"all": _pixel_row(err, g, unc, med, 1.0) if len(err) else {}, "materials": {}}
+    if material is None or not len(err):
+        return out
+    ids = material[sel]
+    groups = [(names[i] if 0 <= i < len(names) else f"id {i}", ids == i)
+              for i in np.unique(ids)]
+    flat = np.isin(ids, [names.index(n) for n in textureless if n in names])
+    if flat.any():
+        groups.append(("textureless", flat))
+    for name, m in groups:
+        out["materials"][name] = _pixel_row(err[m], g[m], None if unc is None else unc[m],
+                                            med, float(m.mean()))
+    return out
+
+
+def format_pixel_check(check: Dict) -> str:
+    """Text block of `pixel_check`."""
+    if not check["all"]:
+        return "per-pixel check: no pixel with ground truth"
+    has_unc = "spearman" in check["all"]
+    head = f"{'per-pixel check':24s}{'share':>7s}{'abs_rel':>9s}{'rmse':>8s}"
+    head += f"{'rel. unc.':>10s}{'spearman':>10s}" if has_unc else ""
+    lines = [head + ("  (spearman: uncertainty vs |error|)" if has_unc else "")]
+    for name, r in [("all pixels", check["all"])] + list(check["materials"].items()):
+        line = f"{name:24s}{r['pixel_share']:7.3f}{r['abs_rel']:9.4f}{r['rmse']:8.3f}"
+        if has_unc:
+            line += f"{r['relative_uncertainty']:10.3f}{r['spearman']:10.3f}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
 def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
                       voxel_size: float = 0.05, truncation: float = 0.20,
                       frame_stride: int = 10, keep_percents: Sequence[float] = DEFAULT_KEEP,
@@ -172,8 +245,9 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
     """Predict, fuse, mesh and score one scene (module docstring). Writes into output_dir
     (default <run_dir>/reconstruction/<scene>): mesh_keep<P>.ply, mesh_gt_depth.ply,
     reconstruction.{csv,md,json} and reconstruction_curves.png. Returns a summary dict with
-    'rows' (COLUMNS), 'table', 'depth_metrics', 'uncertainty_metrics', 'scaling',
-    'precision_monotone' and the written 'files'."""
+    'rows' (COLUMNS), 'table', 'depth_metrics', 'uncertainty_metrics', 'pixel_check'
+    (`pixel_check` over the fused pixels), 'scaling', 'precision_monotone' and the written
+    'files'."""
     scene, gt_mesh = load_scene(scene_dir)
     cfg, method, variables = _load_model(checkpoint)
     scaling = choose_scaling(scaling, cfg)
@@ -217,6 +291,8 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
                              "fraction_kept": 1.0, "rmse_2d": 0.0, "abs_rel_2d": 0.0})
     summary = _summarise(cfg, scene, pred, rows, unc, scaling, eps, voxel_size, truncation,
                          frame_stride, limit)
+    summary["pixel_check"] = pixel_check(depth, gt, unc, valid, pred["material"])
+    summary["table"] += "\n" + format_pixel_check(summary["pixel_check"])
     files += _write_outputs(summary, output_dir)
     summary["files"], summary["output_dir"] = files, output_dir
     return summary
@@ -274,6 +350,8 @@ def format_markdown(summary) -> str:
     for r in summary["rows"]:
         lines.append("| " + " | ".join(f"{r[c]:.4f}" if isinstance(r[c], float) else str(r[c])
                                       for c in COLUMNS) + " |")
+    if "pixel_check" in summary:
+        lines += ["", "```", format_pixel_check(summary["pixel_check"]), "```"]
     return "\n".join(lines) + "\n"
 
 

@@ -12,12 +12,13 @@ import numpy as np
 from jaxdepth.data.synthetic import walls as wl
 
 DARK = ((0.13, 0.12, 0.11), (0.1, 0.11, 0.13), (0.14, 0.11, 0.09))   # dark paint / wood
+PIECE_KINDS = ("door_jamb", "door_leaf", "blank_box", "dark_panel", "dark_furniture", "pillar")
 
 
 class Piece(NamedTuple):
     """One box of the ambiguous style: what it is, its bounds, its albedo and the albedo of
     the surface right behind it (the cue photometry has to tell the two apart).
-    kind: door_jamb | door_leaf | blank_box | dark_panel | dark_furniture | pillar."""
+    kind: one of `PIECE_KINDS`, also the piece's material name (`indoor.MATERIALS`)."""
     kind: str
     lo: np.ndarray
     hi: np.ndarray
@@ -33,8 +34,8 @@ def _nearly(rng, colour, lo=0.02, hi=0.05):
 
 
 class _Pieces:
-    """Adds pieces to a furnished room (`indoor._Room`: `box(lo, hi, look)`, its looks `lk`
-    and its `furniture`). blank_walls: wall -> (colour, look) of the textureless walls;
+    """Adds pieces to a furnished room (`indoor._Room`: `box(lo, hi, look, material)`, its
+    looks `lk` and its `furniture`). blank_walls: wall -> (colour, look) of the textureless walls;
     wall_colours: every wall's base colour; used: the wall intervals taken so far
     (`walls`)."""
 
@@ -45,7 +46,7 @@ class _Pieces:
         self.pieces = []
 
     def add(self, kind, lo, hi, look, albedo, backdrop):
-        self.room.box(lo, hi, look)
+        self.room.box(lo, hi, look, kind)
         self.pieces.append(Piece(kind, lo, hi, tuple(float(c) for c in albedo),
                                  tuple(float(c) for c in backdrop)))
 

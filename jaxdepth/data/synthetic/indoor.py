@@ -14,6 +14,8 @@ Layout under `out_dir` (what `jaxdepth.data.scannet` reads):
     <scene>/color/<i>.jpg                 colour (JPEG quality 95), width x height
     <scene>/depth/<i>.png                 uint16 millimetres, same grid and K as colour
     <scene>/pose/<i>.txt                  4 x 4 camera-to-world (x right, y down, z forward)
+    <scene>/material/<i>.png              uint8 surface ids (`MATERIALS`), colour grid; not
+                                          in ScanNet: jaxdepth's synthetic rooms only
     <scene>/intrinsic/intrinsic_color.txt, intrinsic_depth.txt   4 x 4 (K padded)
     <scene>/intrinsic/extrinsic_color.txt, extrinsic_depth.txt   identities (as SensReader)
     <scene>/<scene>_vh_clean_2.ply        ground-truth mesh (metres, world frame)
@@ -64,8 +66,13 @@ Every piece is a furniture box, so the ground-truth mesh holds it and the camera
 room's (`Generator.spawn` does not advance it), and painting a wall takes the draws its
 wallpaper took: an ambiguous room's furniture, posters and camera path (unless a piece
 blocks it) are those of the plain room of the same seed, so the two styles form matched
-pairs. Indoor scenes write no material ids (every surface renders as material 0), so the
-pieces have none either.
+pairs.
+
+Material ids (`MATERIALS`, `MATERIAL_IDS`) label what each pixel shows, for scoring by
+surface: the walls (blank / textured), floor, ceiling, furniture (textured / blank), posters,
+rugs and each kind of ambiguous piece (`ambiguous.PIECE_KINDS`). They are labels only: the
+renderer's colours do not depend on them, so adding them left every other file's bytes as
+they were.
 """
 from __future__ import annotations
 
@@ -94,6 +101,11 @@ WALL_COLOURS = ((0.85, 0.82, 0.74), (0.74, 0.8, 0.84), (0.86, 0.76, 0.68), (0.78
 WOOD = ((0.55, 0.38, 0.22), (0.68, 0.5, 0.32), (0.42, 0.28, 0.18), (0.75, 0.62, 0.45))
 FABRIC = ((0.35, 0.4, 0.55), (0.6, 0.3, 0.28), (0.45, 0.5, 0.4), (0.7, 0.68, 0.6))
 ROOM_STYLES = ("plain", "ambiguous")
+# Surface ids of the material/ PNGs (0: nothing hit, which a closed room never shows).
+MATERIALS = ("none", "floor", "ceiling", "wall_textured", "wall_blank", "furniture_textured",
+             "furniture_blank", "poster", "rug") + ambiguous.PIECE_KINDS
+MATERIAL_IDS = {name: i for i, name in enumerate(MATERIALS)}
+TEXTURELESS_MATERIALS = ("ceiling", "wall_blank", "furniture_blank") + ambiguous.PIECE_KINDS
 
 
 def intrinsics(width: int, height: int) -> np.ndarray:
@@ -112,8 +124,8 @@ class _Room:
         self.lk = _Looks(self.b, atlas)
         self.furniture = []                  # (lo, hi) of every furniture box
 
-    def box(self, lo, hi, look):
-        self.b.add_box(lo, hi, 0, look)
+    def box(self, lo, hi, look, material: str):
+        self.b.add_box(lo, hi, MATERIAL_IDS[material], look)
         self.furniture.append((np.asarray(lo, float), np.asarray(hi, float)))
 
     def tiled(self, texture, tile, colour, contrast, **kw):
@@ -151,22 +163,24 @@ def build_room(rng, atlas: tx.TextureAtlas, room_style: str = "plain"):
         colour = WALL_COLOURS[rng.integers(len(WALL_COLOURS))]
         # Textureless: the ambiguous case for photometric depth. The ambiguous style paints
         # the wallpapered walls too (the same number of draws: the plain room's stay).
+        material = "wall_textured"
         if k in blank or (room_style == "ambiguous" and k != brick):
             look = room.tiled("noise_smooth", 12.0, colour, 0.03)
             blank_walls[k] = (colour, look)
+            material = "wall_blank"
         elif k == brick:
             colour = (0.6, 0.42, 0.33) if rng.random() < 0.5 else (0.7, 0.66, 0.6)
             look = room.tiled("brick", 1.6, colour, 0.8)
         else:
             look = room.tiled("noise_fine", 1.6, colour, 0.5, detail=atlas.index("noise_mid"),
                               detail_tile=3.0, detail_gain=0.4)
-        b.add_box(lo, hi, 0, look)
+        b.add_box(lo, hi, MATERIAL_IDS[material], look)
         wall_colours.append(colour)
     floor = room.tiled("noise_mid", (1.8, 0.25), WOOD[rng.integers(len(WOOD))], 0.7,
                        detail=atlas.index("noise_fine"), detail_tile=0.8, detail_gain=0.3)
-    b.add_box((-s, -s, -s), (L + s, W + s, 0), 0, floor)
-    b.add_box((-s, -s, H), (L + s, W + s, H + s), 0, room.tiled("noise_smooth", 10.0,
-                                                                (0.93, 0.93, 0.91), 0.02))
+    b.add_box((-s, -s, -s), (L + s, W + s, 0), MATERIAL_IDS["floor"], floor)
+    b.add_box((-s, -s, H), (L + s, W + s, H + s), MATERIAL_IDS["ceiling"],
+              room.tiled("noise_smooth", 10.0, (0.93, 0.93, 0.91), 0.02))
     used = {k: [] for k in range(4)}
 
     def along_wall(depth, width):
@@ -176,22 +190,25 @@ def build_room(rng, atlas: tx.TextureAtlas, room_style: str = "plain"):
     if spot:
         (x0, y0), (x1, y1) = spot
         room.box((x0, y0, 0), (x1, y1, rng.uniform(0.4, 0.55)),
-                 room.tiled("noise_fine", 0.6, FABRIC[rng.integers(len(FABRIC))], 0.6))
+                 room.tiled("noise_fine", 0.6, FABRIC[rng.integers(len(FABRIC))], 0.6),
+                 "furniture_textured")
     spot = along_wall(0.55, rng.uniform(0.8, 1.3))                          # wardrobe
     if spot:
         (x0, y0), (x1, y1) = spot
         plain = rng.random() < 0.5
         look = (room.tiled("noise_smooth", 8.0, (0.86, 0.85, 0.8), 0.03) if plain else
                 room.tiled("noise_mid", (1.5, 0.3), WOOD[rng.integers(len(WOOD))], 0.8))
-        room.box((x0, y0, 0), (x1, y1, rng.uniform(1.7, 2.1)), look)
+        room.box((x0, y0, 0), (x1, y1, rng.uniform(1.7, 2.1)), look,
+                 "furniture_blank" if plain else "furniture_textured")
     spot = along_wall(0.7, rng.uniform(1.1, 1.5))                           # desk + chair
     if spot:
         (x0, y0), (x1, y1) = spot
         wood = room.tiled("noise_mid", (1.2, 0.2), WOOD[rng.integers(len(WOOD))], 0.8)
         top = rng.uniform(0.72, 0.78)
-        room.box((x0, y0, top - 0.04), (x1, y1, top), wood)
+        room.box((x0, y0, top - 0.04), (x1, y1, top), wood, "furniture_textured")
         for lx, ly in ((x0, y0), (x1 - 0.05, y0), (x0, y1 - 0.05), (x1 - 0.05, y1 - 0.05)):
-            room.box((lx, ly, 0), (lx + 0.05, ly + 0.05, top - 0.04), wood)
+            room.box((lx, ly, 0), (lx + 0.05, ly + 0.05, top - 0.04), wood,
+                     "furniture_textured")
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         centre = 0.5 * size[:2]
         # The chair stands on the room side of the desk.
@@ -199,23 +216,25 @@ def build_room(rng, atlas: tx.TextureAtlas, room_style: str = "plain"):
             x1 - x0 >= y1 - y0)
         px, py = cx + dx * 0.5 * (x1 - x0 + 0.3), cy + dy * 0.5 * (y1 - y0 + 0.3)
         seat = room.tiled("noise_fine", 0.5, FABRIC[rng.integers(len(FABRIC))], 0.5)
-        room.box((px - 0.22, py - 0.22, 0), (px + 0.22, py + 0.22, 0.46), seat)
+        room.box((px - 0.22, py - 0.22, 0), (px + 0.22, py + 0.22, 0.46), seat,
+                 "furniture_textured")
     spot = along_wall(0.35, rng.uniform(0.7, 1.1))                          # shelf
     if spot:
         (x0, y0), (x1, y1) = spot
         room.box((x0, y0, 0), (x1, y1, rng.uniform(0.8, 1.3)),
-                 room.tiled("gravel", 0.5, WOOD[rng.integers(len(WOOD))], 0.7))
+                 room.tiled("gravel", 0.5, WOOD[rng.integers(len(WOOD))], 0.7),
+                 "furniture_textured")
     for name in rng.choice(POSTERS, size=2, replace=False):                 # posters
         w, h = rng.uniform(0.5, 0.9), rng.uniform(0.4, 0.7)
         spot = along_wall(0.015, w)
         if spot:
             (x0, y0), (x1, y1) = spot
             z0 = rng.uniform(1.2, 1.6)
-            room.box((x0, y0, z0), (x1, y1, z0 + h), room.lk.photo(str(name), w, h))
+            room.box((x0, y0, z0), (x1, y1, z0 + h), room.lk.photo(str(name), w, h), "poster")
     rx, ry = rng.uniform(1.4, 2.2), rng.uniform(1.0, 1.6)                    # rug
     c = 0.5 * size[:2] + rng.uniform(-0.3, 0.3, 2)
     room.box((c[0] - rx / 2, c[1] - ry / 2, 0), (c[0] + rx / 2, c[1] + ry / 2, 0.012),
-             room.tiled("grass", 0.5, FABRIC[rng.integers(len(FABRIC))], 0.6))
+             room.tiled("grass", 0.5, FABRIC[rng.integers(len(FABRIC))], 0.6), "rug")
     pieces = []
     if room_style == "ambiguous":
         # A child generator: the plain room's draws, and the camera's after them, stay
@@ -379,7 +398,8 @@ def write_scene(out_dir: str, index: int, *, num_frames: int = 120, width: int =
     K = intrinsics(width, height)
     name = scene_name(index)
     root = os.path.join(out_dir, name)
-    kf.makedirs(*(os.path.join(root, d) for d in ("color", "depth", "pose", "intrinsic")))
+    kf.makedirs(*(os.path.join(root, d) for d in ("color", "depth", "pose", "intrinsic",
+                                                  "material")))
     M = np.eye(4)
     M[:3, :3] = K
     for which in ("color", "depth"):
@@ -397,6 +417,7 @@ def write_scene(out_dir: str, index: int, *, num_frames: int = 120, width: int =
                            [cv2.IMWRITE_JPEG_QUALITY, 95]):
             raise OSError(f"cannot write {root}/color/{i}.jpg")
         _write_depth_mm(os.path.join(root, "depth", f"{i}.png"), out["depth"])
+        kf.write_uint8_png(os.path.join(root, "material", f"{i}.png"), out["material"])
         _write_matrix(os.path.join(root, "pose", f"{i}.txt"), pose)
         if bar is not None:
             bar.update(1)
