@@ -27,6 +27,7 @@ def _losses(summary):
     return [loss for _, loss in summary["history"]]
 
 
+@pytest.mark.usefixtures("full_xla")    # 50 steps: 82 s at -O3 against 123 s at -O0
 def test_fifty_steps_lower_the_loss(data_root, tmp_path):
     cfg = tiny_config(data_root, tmp_path / "run", optim=dict(max_steps=50, batch_size=2,
                                                                num_epochs=50,
@@ -43,6 +44,7 @@ def test_fifty_steps_lower_the_loss(data_root, tmp_path):
     assert any(f.startswith("events") for f in os.listdir(run / "tb"))
 
 
+@pytest.mark.usefixtures("full_xla")    # 18 steps: 87 s at -O3 against 100 s at -O0
 def test_resume_continues_exactly_and_reruns_are_bit_identical(data_root, tmp_path):
     full = tiny_config(data_root, tmp_path / "full",
                        optim=dict(max_steps=6, batch_size=2, num_epochs=50,
@@ -131,6 +133,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data_root, tmp_path, 
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("full_xla")    # the comparison is with the users' -O3
 @pytest.mark.parametrize("loss", [dict(method="monodepth2"), dict(method="vdn")])
 def test_initialisation_at_llvm_o1_gives_the_default_compiles_bits(data_root, loss):
     """init_state compiles at -O1 for speed; the state must be bit for bit the -O3 one."""
@@ -145,13 +148,8 @@ def test_initialisation_at_llvm_o1_gives_the_default_compiles_bits(data_root, lo
     opt = optax.adam(1e-4)
     init = S._state_init_fn(m.model, opt)
     spec = S.batch_spec(batch)
-    before = jax.config.read("jax_disable_most_optimizations")   # the suite's -O0 (conftest)
-    jax.config.update("jax_disable_most_optimizations", False)
-    try:
-        fast = S.init_state(m.model, opt, jax.random.key(3), batch)
-        default = jax.jit(lambda k: init(k, S._zeros_like_spec(spec)))(jax.random.key(3))
-    finally:
-        jax.config.update("jax_disable_most_optimizations", before)
+    fast = S.init_state(m.model, opt, jax.random.key(3), batch)
+    default = jax.jit(lambda k: init(k, S._zeros_like_spec(spec)))(jax.random.key(3))
     leaves = jax.tree_util.tree_leaves_with_path(default)
     assert len(leaves) > 100
     for (path, a), b in zip(leaves, jax.tree.leaves(fast)):
