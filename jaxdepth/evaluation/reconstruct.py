@@ -129,7 +129,7 @@ def predict_scene(method, variables, cfg, scene: ScanNetScene, frame_stride: int
         gts.append(depth_to_image_grid(scene.read_depth(scene.frame_index[p]), scene.K_depth,
                                        K, w, h))
         if scene.has_materials:
-            ids = scene.read_material(scene.frame_index[p]).astype(np.uint8)
+            ids = scene.read_material(scene.frame_index[p]).astype(np.uint16)
             materials.append(cv2.resize(ids, (w, h), interpolation=cv2.INTER_NEAREST))
     images, gt = np.stack(images), np.stack(gts)
     outs: Dict[str, list] = {"depth": [], "uncertainty": []}
