@@ -173,14 +173,19 @@ def depth_errors_2d(pred, gt, mask) -> Dict[str, float]:
     sel = mask & (gt > 0)
     if not sel.any():
         return {"rmse_2d": float("nan"), "abs_rel_2d": float("nan")}
-    d, g = pred[sel].astype(np.float64), gt[sel].astype(np.float64)
-    return {"rmse_2d": float(np.sqrt(np.mean((d - g) ** 2))),
-            "abs_rel_2d": float(np.mean(np.abs(d - g) / g))}
+    rmse, abs_rel = _pooled_errors(np.abs(pred[sel].astype(np.float64) - gt[sel]),
+                                   gt[sel].astype(np.float64))
+    return {"rmse_2d": rmse, "abs_rel_2d": abs_rel}
+
+
+def _pooled_errors(err, gt):
+    """(RMSE, AbsRel) of absolute errors `err` against depths `gt` (flat float64)."""
+    return float(np.sqrt(np.mean(err ** 2))), float(np.mean(err / gt))
 
 
 def _pixel_row(err, gt, unc, unc_median, share) -> Dict[str, float]:
-    row = {"pixel_share": share, "abs_rel": float(np.mean(err / gt)),
-           "rmse": float(np.sqrt(np.mean(err ** 2)))}
+    rmse, abs_rel = _pooled_errors(err, gt)
+    row = {"pixel_share": share, "abs_rel": abs_rel, "rmse": rmse}
     if unc is not None:
         row["relative_uncertainty"] = float(np.median(unc) / unc_median)
         row["spearman"] = (float(stats.spearmanr(unc, err)[0])
@@ -202,12 +207,14 @@ def pixel_check(depth, gt, uncertainty, valid, material=None,
     `names`; the group "textureless" pools the `textureless` names present.
     """
     sel = valid & (gt > 0)
+    if not sel.any():
+        return {"all": {}, "materials": {}}
     err = np.abs(depth[sel].astype(np.float64) - gt[sel])
     g = gt[sel].astype(np.float64)
     unc = None if uncertainty is None else uncertainty[sel].astype(np.float64)
-    med = None if unc is None else float(np.median(unc)) if len(unc) else float("nan")
-    out = {"all": _pixel_row(err, g, unc, med, 1.0) if len(err) else {}, "materials": {}}
-    if material is None or not len(err):
+    med = None if unc is None else float(np.median(unc))
+    out = {"all": _pixel_row(err, g, unc, med, 1.0), "materials": {}}
+    if material is None:
         return out
     ids = material[sel]
     groups = [(names[i] if 0 <= i < len(names) else f"id {i}", ids == i)
@@ -289,16 +296,15 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
     mesh = tsdf.fuse(gt, pred["poses"], pred["K"], voxel_size, truncation, masks=gt_valid)
     score("gt_depth", mesh, {"row": "gt depth", "keep_percent": 100.0, "threshold": float("inf"),
                              "fraction_kept": 1.0, "rmse_2d": 0.0, "abs_rel_2d": 0.0})
-    summary = _summarise(cfg, scene, pred, rows, unc, scaling, eps, voxel_size, truncation,
+    summary = _summarise(cfg, scene, pred, rows, valid, scaling, eps, voxel_size, truncation,
                          frame_stride, limit)
-    summary["pixel_check"] = pixel_check(depth, gt, unc, valid, pred["material"])
-    summary["table"] += "\n" + format_pixel_check(summary["pixel_check"])
     files += _write_outputs(summary, output_dir)
     summary["files"], summary["output_dir"] = files, output_dir
     return summary
 
 
-def _summarise(cfg, scene, pred, rows, unc, scaling, eps, voxel, trunc, stride, limit):
+def _summarise(cfg, scene, pred, rows, valid, scaling, eps, voxel, trunc, stride, limit):
+    unc = pred["uncertainty"]
     gts = list(pred["gt"])
     preds = list(pred["depth"])
     depth_rows = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3,
@@ -325,9 +331,11 @@ def _summarise(cfg, scene, pred, rows, unc, scaling, eps, voxel, trunc, stride, 
     else:
         table += ("\nprecision non-increasing as more uncertain pixels are admitted: "
                   f"{'yes' if monotone else 'no'}")
+    check = pixel_check(pred["depth"], pred["gt"], unc, valid, pred["material"])
+    table += "\n" + format_pixel_check(check)
     return {"scene": scene.name, "method": cfg.loss.method,
             "pose_source": cfg.model.pose_source, "scaling": scaling, "scaling_note": note,
-            "rows": rows, "table": table,
+            "rows": rows, "table": table, "pixel_check": check,
             "depth_metrics": {k: float(v) for k, v in depth_rows.items()},
             "uncertainty_metrics": unc_cols, "precision_monotone": monotone,
             "frames": [int(f) for f in pred["frames"]]}
@@ -350,8 +358,7 @@ def format_markdown(summary) -> str:
     for r in summary["rows"]:
         lines.append("| " + " | ".join(f"{r[c]:.4f}" if isinstance(r[c], float) else str(r[c])
                                       for c in COLUMNS) + " |")
-    if "pixel_check" in summary:
-        lines += ["", "```", format_pixel_check(summary["pixel_check"]), "```"]
+    lines += ["", "```", format_pixel_check(summary["pixel_check"]), "```"]
     return "\n".join(lines) + "\n"
 
 
