@@ -285,7 +285,7 @@ def test_restoring_head_pulls_a_saturated_decoder_back_and_the_flag_builds_it():
                      (dict(model=dict(disp_restoring_bound=12.0, disp_restoring_strength=0.0)),
                       "a strength > 0"),
                      (dict(model=dict(disp_restoring_bound=12.0), loss=dict(method="planes")),
-                      "only for --method=monodepth2 / vdn")):
+                      "only for --method=monodepth2 / vdn / photometric_uncertainty, not planes")):
         with pytest.raises(ConfigError, match=msg):
             validate(replace(Config(), **bad))
 

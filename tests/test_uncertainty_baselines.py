@@ -52,6 +52,32 @@ def test_discrete_moments_extremes():
         discrete.moments_head(16)(jnp.zeros((1, 2, 2, 8)))
 
 
+@pytest.mark.parametrize("n, mean", [(16, 0.3), (128, 0.0404), (128, 0.9), (128, 0.002)])
+def test_discrete_mean_logits_give_the_maximum_entropy_distribution_of_that_mean(n, mean):
+    logits = np.asarray(discrete.mean_logits(n, mean), np.float64)
+    c = np.arange(n) / (n - 1.0)
+    p = scipy.special.softmax(logits)
+    np.testing.assert_allclose(np.sum(p * c), mean, rtol=1e-9)
+    # linear in the centres (an exponential family), so every other distribution over the
+    # bins with the same sum and mean has less entropy: perturb along directions that keep both
+    np.testing.assert_allclose(np.diff(logits), np.diff(logits)[0], rtol=1e-9, atol=1e-12)
+    entropy = -np.sum(p * np.log(p))
+    rng = np.random.default_rng(n)
+    A = np.stack([p, p * c])             # q = p (1 + d) keeps the sum and mean iff A d = 0
+    for _ in range(20):
+        d = rng.normal(size=n)
+        d -= A.T @ np.linalg.solve(A @ A.T, A @ d)
+        q = p * (1.0 + 0.5 * d / np.abs(d).max())
+        np.testing.assert_allclose([q.sum(), np.sum(q * c)], [1.0, mean], rtol=1e-9)
+        assert -np.sum(q * np.log(q)) < entropy
+    # the network head's activation reads the same mean back
+    got = discrete.disparity_moments(jnp.asarray(logits, jnp.float32)[None],
+                                     discrete.bin_centres(n))
+    np.testing.assert_allclose(float(got[0, 0]), mean, rtol=1e-4)
+    with pytest.raises(ValueError, match="in \\(0, 1\\)"):
+        discrete.mean_logits(n, 1.0)
+
+
 # ----------------------------------------------------------------- the likelihood terms
 
 def test_laplacian_nll_is_the_laplace_negative_log_density():
@@ -116,6 +142,24 @@ def test_photometric_uncertainty_loss_matches_hand_formula():
     np.testing.assert_allclose(float(aux["photometric"]), e.mean(), rtol=1e-5)
 
 
+def test_photometric_uncertainty_loss_with_ground_truth_poses_warps_with_batch_poses():
+    """--pose_source=gt: the same loss as with a pose network that predicted those poses."""
+    batch, aa, tr, rng = _batch_and_motion(4)
+    disp = jnp.asarray(rng.uniform(0.02, 0.3, (B, H, W, 1)), jnp.float32)
+    log_s = jnp.asarray(rng.uniform(-4, 0, (B, H, W, 1)), jnp.float32)
+    T = md2.source_poses(aa, tr, FRAMES)
+    poses_gt = jnp.concatenate([jnp.broadcast_to(jnp.eye(4), (B, 1, 4, 4)), T], axis=1)
+    kw = dict(frame_ids=FRAMES, scales=(0,), identity_noise=0.0)
+    want, want_aux = pu.photometric_uncertainty_loss(VDNOutputs((disp,), (log_s,), aa, tr),
+                                                     batch, jax.random.key(0), **kw)
+    got, got_aux = pu.photometric_uncertainty_loss(
+        VDNOutputs((disp,), (log_s,), None, None), batch._replace(poses_gt=poses_gt),
+        jax.random.key(0), pose_fn=md2.ground_truth_poses, **kw)
+    np.testing.assert_allclose(float(got), float(want), rtol=1e-6)
+    np.testing.assert_allclose(float(got_aux["translation_norm"]),
+                               np.linalg.norm(np.asarray(tr), axis=-1).mean(), rtol=1e-5)
+
+
 def test_self_teaching_loss_matches_hand_formula_over_scales():
     rng = np.random.default_rng(3)
     batch, _, _, _ = _batch_and_motion()
@@ -170,6 +214,30 @@ def test_method_networks(name):
     assert ("pose" in params) == (name != "self_teaching")
 
 
+@pytest.mark.parametrize("name", ["photometric_uncertainty", "discrete", "self_teaching"])
+def test_baselines_under_the_scannet_protocol(name):
+    """--pose_source=gt builds no pose network; --init_depth starts every baseline's depth
+    there: the sigmoid heads' bias is the depth's logit, the discrete volume's bias the bins'
+    logits of that mean disparity."""
+    cfg = cfg_lib.validate(replace(_tiny_cfg(name), data=dict(dataset="scannet"), model=dict(
+        pose_source="gt", init_depth=2.0, min_depth=0.1, max_depth=10.0)))
+    params = _param_shapes(methods.get(cfg))["params"]
+    assert "pose" not in params
+    spec = jax.eval_shape(lambda b: methods.get(cfg).model.init(jax.random.key(0), b),
+                          _spec_batch())
+    bias_shape = spec["params"]["depth"]["decoder"]["head_0"]["bias"].shape
+    variables = methods.get(cfg).model.init(
+        jax.random.key(0), jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), _spec_batch()))
+    bias = np.asarray(variables["params"]["depth"]["decoder"]["head_0"]["bias"])
+    sig = (1 / 2.0 - 1 / 10.0) / (1 / 0.1 - 1 / 10.0)
+    if name == "discrete":
+        assert bias_shape == (16,)
+        c = np.arange(16) / 15.0
+        np.testing.assert_allclose(np.sum(scipy.special.softmax(bias) * c), sig, rtol=1e-5)
+    else:
+        np.testing.assert_allclose(bias, np.log(sig / (1 - sig)), rtol=1e-6)
+
+
 def test_fixed_prior_network_has_no_pseudo_inputs():
     params = _param_shapes(methods.get(_tiny_cfg("vdn", prior="fixed")))["params"]
     assert "pseudo_inputs" not in params
@@ -219,6 +287,11 @@ def test_self_teaching_loads_the_teacher_from_a_monodepth2_checkpoint(tmp_path):
     (dict(vdn=dict(num_samples=0)), "--num_samples"),
     (dict(vdn=dict(kl_weight=-1.0)), "--kl_weight"),
     (dict(loss=dict(method="self_teaching")), "--teacher_checkpoint"),
+    (dict(loss=dict(method="planes"), model=dict(init_depth=2.0)),
+     "--init_depth=2.0: only for --method=monodepth2 / vdn / photometric_uncertainty / "
+     "discrete / self_teaching, not planes"),
+    (dict(loss=dict(method="discrete"), model=dict(disp_restoring_bound=12.0)),
+     "--disp_restoring_bound=12.0: only for"),
 ])
 def test_config_errors_name_the_flag(changes, flag):
     with pytest.raises(ConfigError, match=flag):

@@ -304,6 +304,19 @@ class PlaneSweepFlags:
 
 
 @dataclass(frozen=True)
+class CompareReconstructionsFlags:
+    """bin/compare_reconstructions.py: bin/reconstruct.py's summaries of one scene."""
+    inputs: tuple = setting((), "reconstruction.json files of bin/reconstruct.py (or their "
+                            "folders), one per model, of the same scene; label=path names a "
+                            "row (default: its --method)")
+    output_dir: Optional[str] = setting(None, "Folder for comparison.{md,csv} and "
+                                        "comparison_curves.png.", required=True)
+    keep: float = setting(70.0, "Percent of pixels kept in the masked columns, least "
+                          "uncertain first (one of the --keep values the reconstructions "
+                          "fused; VDN does not state its own).")
+
+
+@dataclass(frozen=True)
 class ReconstructFlags:
     """bin/reconstruct.py: the checkpoint, the ScanNet scene, fusion and scoring."""
     checkpoint: Optional[str] = setting(None, "Run directory or checkpoint folder.",

@@ -22,11 +22,19 @@ SYNTHETIC_DATASETS = ("synthetic", "synthetic_scannet")   # generated into --dat
 # --method values: the methods `jaxdepth.methods` registers (kept jax-free here).
 METHODS = ("monodepth2", "vdn", "photometric_uncertainty", "discrete", "self_teaching", "planes",
            "manydepth")
-# Methods whose objective takes the source poses from `objectives.monodepth2.POSE_SOURCES`.
-GT_POSE_METHODS = ("monodepth2", "vdn")
-# The methods whose disparity (location) heads are Monodepth2's sigmoid heads: --init_depth
-# and --disp_restoring_bound act on them.
-SIGMOID_HEAD_METHODS = ("monodepth2", "vdn")
+# Methods whose objective takes the source poses from `objectives.monodepth2.POSE_SOURCES`
+# (with --pose_source=gt no pose network is built).
+GT_POSE_METHODS = ("monodepth2", "vdn", "photometric_uncertainty", "discrete")
+# Methods that warp no source frame (self-teaching regresses its teacher): they build no pose
+# network and accept either --pose_source.
+POSE_FREE_METHODS = ("self_teaching",)
+# The methods whose disparity (location) heads are Monodepth2's sigmoid heads:
+# --disp_restoring_bound acts on them.
+SIGMOID_HEAD_METHODS = ("monodepth2", "vdn", "photometric_uncertainty")
+# The methods --init_depth starts at a chosen depth: the sigmoid heads (and the self-teaching
+# student's) through their bias, the discrete volume through its bins' logits
+# (`objectives.discrete.mean_logits`).
+INIT_DEPTH_METHODS = SIGMOID_HEAD_METHODS + ("discrete", "self_teaching")
 # --sampling values: the keys of `jaxdepth.geometry.SAMPLING` (kept jax-free here).
 SAMPLING_MODES = ("centers", "monodepth2_torch13")
 # --synthetic_room_style values: `jaxdepth.data.synthetic.indoor.ROOM_STYLES` (kept free of
@@ -127,11 +135,13 @@ class ModelConfig:
         "net", "net: poses from the pose network | gt: the dataset's ground-truth poses "
         "(ScanNet protocol; KITTI from oxts), no pose network is built")
     init_depth: float = setting(
-        0.0, "monodepth2 / vdn: initialise the disparity (location) heads' bias so that "
-        "a fresh network predicts about this depth (metres; 0 = Monodepth2's "
-        "initialisation, where the sigmoid starts at 0.5, i.e. about 2 min_depth)")
+        0.0, "monodepth2 / vdn / photometric_uncertainty / discrete / self_teaching: "
+        "initialise the disparity (location) heads' bias so that a fresh network predicts "
+        "about this depth (metres; 0 = Monodepth2's initialisation, where the sigmoid starts "
+        "at 0.5, i.e. about 2 min_depth; discrete: the bins' logits whose softmax has that "
+        "mean disparity)")
     disp_restoring_bound: float = setting(
-        0.0, "monodepth2 / vdn: a disparity (location) head logit beyond +-this value gets "
+        0.0, "monodepth2 / vdn / photometric_uncertainty: a disparity (location) head logit beyond +-this value gets "
         "a gradient back toward it (models.layers.restoring_sigmoid; the outputs stay the "
         "plain sigmoid's). "
         "Guards training from random weights against the state where the whole map sits at "
@@ -164,17 +174,17 @@ class ModelConfig:
                               "a bound >= 0 (0 = off) and a strength > 0")
         if self.disp_restoring_bound and method not in SIGMOID_HEAD_METHODS:
             raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound}: only for "
-                              f"--method=monodepth2 / vdn, not {method}")
-        if self.init_depth and method not in SIGMOID_HEAD_METHODS:
-            raise ConfigError(f"--init_depth={self.init_depth}: only for --method=monodepth2 / "
-                              "vdn")
+                              f"--method={' / '.join(SIGMOID_HEAD_METHODS)}, not {method}")
+        if self.init_depth and method not in INIT_DEPTH_METHODS:
+            raise ConfigError(f"--init_depth={self.init_depth}: only for "
+                              f"--method={' / '.join(INIT_DEPTH_METHODS)}, not {method}")
         if self.init_depth and not self.min_depth < self.init_depth < self.max_depth:
             raise ConfigError(f"--init_depth={self.init_depth}: must lie inside (--min_depth, "
                               f"--max_depth) = ({self.min_depth}, {self.max_depth})")
         if self.pose_source not in ("net", "gt"):
             raise ConfigError(f"--pose_source={self.pose_source}: net (pose network) or gt "
                               "(ground-truth poses of the dataset)")
-        if self.pose_source != "gt":
+        if self.pose_source != "gt" or method in POSE_FREE_METHODS:
             return
         if method not in GT_POSE_METHODS:
             raise ConfigError(f"--pose_source=gt: supported for --method "

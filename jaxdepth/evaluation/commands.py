@@ -9,11 +9,12 @@ import os
 from typing import Sequence
 
 from jaxdepth.config import Config, ConfigError, require_writable
-from jaxdepth.config.evaluation import (EvaluateFlags, EvaluatePoseFlags, InferFlags,
-                                        PlaneSweepFlags, ProbePosteriorFlags, ReconstructFlags)
+from jaxdepth.config.evaluation import (CompareReconstructionsFlags, EvaluateFlags,
+                                        EvaluatePoseFlags, InferFlags, PlaneSweepFlags,
+                                        ProbePosteriorFlags, ReconstructFlags)
 from jaxdepth.data.io import atomic_open
 from jaxdepth.data.splits import EIGEN_TO_BENCHMARK_IDS, shipped_split_file, splits_dir
-from jaxdepth.evaluation import multiframe as mfe
+from jaxdepth.evaluation import compare_reconstruct, multiframe as mfe
 from jaxdepth.evaluation.depth import (DepthEvaluation, benchmark_predictions,
                                        evaluate_after_training, evaluate_checkpoint,
                                        ground_truth)
@@ -125,6 +126,14 @@ def reconstruct(opts: ReconstructFlags) -> None:
         batch_size=opts.batch_size, progress=opts.progress)
     print(res["table"])
     print(f"wrote {len(res['files'])} files to {res['output_dir']}")
+
+
+def compare_reconstructions(opts: CompareReconstructionsFlags) -> None:
+    """bin/compare_reconstructions.py: the models' table, per-pixel check and curves."""
+    require_writable("output_dir", opts.output_dir, is_dir=True)
+    res = compare_reconstruct.compare(opts.inputs, opts.output_dir, opts.keep)
+    print(res["markdown"])
+    print(f"wrote {', '.join(res['files'])}")
 
 
 def probe_posterior(opts: ProbePosteriorFlags) -> None:

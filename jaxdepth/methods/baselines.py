@@ -10,6 +10,7 @@ estimate), 'depth' and 'uncertainty' (B, H, W, 1), as VDN's (`jaxdepth.methods.v
 """
 from __future__ import annotations
 
+import math
 import os
 
 import jax
@@ -19,7 +20,7 @@ import numpy as np
 from jaxdepth import geometry
 from jaxdepth.config import Config, ConfigError
 from jaxdepth.methods.base import Method, register
-from jaxdepth.methods.monodepth2 import Monodepth2Method
+from jaxdepth.methods.monodepth2 import Monodepth2Method, disp_activation, init_depth_bias
 from jaxdepth.models.convert import load_variables
 from jaxdepth.models.pretrained import graft
 from jaxdepth.models.vdn_net import DiscreteDispNet, SelfTeachingNet, VDNNet
@@ -43,7 +44,9 @@ class PhotometricUncertaintyMethod(Monodepth2Method):
     def build_model(self, cfg: Config):
         return VDNNet(frame_ids=tuple(cfg.data.frame_ids), num_layers=cfg.model.num_layers,
                       pose_num_layers=cfg.model.pose_num_layers, scales=tuple(cfg.model.scales),
-                      num_pseudo_inputs=0, second_activation=pu.clip_log_scale)
+                      num_pseudo_inputs=0, second_activation=pu.clip_log_scale,
+                      pose_net=cfg.model.pose_source == "net", head_bias=init_depth_bias(cfg),
+                      activation=disp_activation(cfg))
 
     def build_objective(self, cfg: Config):
         return pu.make_objective(cfg)
@@ -62,11 +65,16 @@ class DiscreteMethod(Monodepth2Method):
     """Discrete disparity volume (Johnston & Carneiro): softmax over `num_bins` bins."""
 
     def build_model(self, cfg: Config):
+        m = cfg.model
+        bias = None
+        if m.init_depth:    # the bins' logits whose softmax mean is --init_depth's disparity
+            logit = geometry.depth_to_logit(m.init_depth, m.min_depth, m.max_depth)
+            bias = discrete.mean_logits(cfg.vdn.num_bins, 1.0 / (1.0 + math.exp(-logit)))
         return DiscreteDispNet(activation=discrete.moments_head(cfg.vdn.num_bins),
                                num_bins=cfg.vdn.num_bins, frame_ids=tuple(cfg.data.frame_ids),
-                               num_layers=cfg.model.num_layers,
-                               pose_num_layers=cfg.model.pose_num_layers,
-                               scales=tuple(cfg.model.scales))
+                               num_layers=m.num_layers, pose_num_layers=m.pose_num_layers,
+                               scales=tuple(m.scales), pose_net=m.pose_source == "net",
+                               head_bias=bias)
 
     def build_objective(self, cfg: Config):
         return discrete.make_objective(cfg)
@@ -112,7 +120,8 @@ class SelfTeachingMethod(Method):
         return SelfTeachingNet(num_layers=cfg.model.num_layers,
                                teacher_num_layers=cfg.model.num_layers,
                                scales=tuple(cfg.model.scales),
-                               second_activation=pu.clip_log_scale)
+                               second_activation=pu.clip_log_scale,
+                               head_bias=init_depth_bias(cfg))
 
     def build_objective(self, cfg: Config):
         return self_teaching.make_objective(cfg)

@@ -18,7 +18,7 @@ Parameter tree (torch names in Monodepth2's `depth.pth`, see `jaxdepth.models.co
 """
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Callable, Optional, Sequence, Tuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -43,13 +43,21 @@ class DepthDecoder(nn.Module):
     num_output_channels: int = 1
     activation: Callable[[jax.Array], jax.Array] = nn.sigmoid
     num_ch_dec: Sequence[int] = (16, 32, 64, 128, 256)
-    head_bias: Optional[float] = None  # constant initial bias of the heads (None: torch's)
+    # Initial bias of the heads (None: torch's): one value for every channel, or one per
+    # channel (a tuple of num_output_channels values, e.g. the discrete volume's logits).
+    head_bias: Optional[Union[float, Tuple[float, ...]]] = None
 
     @nn.compact
     def __call__(self, features: Sequence[jax.Array]) -> Tuple[jax.Array, ...]:
         _check_features(features, tuple(self.num_ch_enc), tuple(self.scales))
         outputs = {}
-        head_init = None if self.head_bias is None else nn.initializers.constant(self.head_bias)
+        head_init = None
+        if self.head_bias is not None:
+            bias = jnp.asarray(self.head_bias, jnp.float32)
+            if bias.ndim and bias.shape != (self.num_output_channels,):
+                raise ValueError(f"DepthDecoder: head_bias has {bias.shape[0]} values, the "
+                                 f"heads {self.num_output_channels} channels")
+            head_init = nn.initializers.constant(bias)
         x = features[4]
         for i in range(4, -1, -1):
             x = nn.elu(reflect_conv3x3(x, self.num_ch_dec[i], name=f"upconv_{i}_0"))

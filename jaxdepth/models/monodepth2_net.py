@@ -8,7 +8,7 @@ updated once per pair in frame order, as in the reference's sequential calls.
 """
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional, Sequence, Tuple, Union
 
 import flax.linen as nn
 import jax.numpy as jnp
@@ -33,7 +33,8 @@ class DepthNet(nn.Module):
     in_channels: int = 3
     num_output_channels: int = 1
     activation: Callable = nn.sigmoid
-    head_bias: Optional[float] = None  # initial bias of the decoder heads (None: torch's)
+    # Initial bias of the decoder heads (None: torch's), one value or one per channel.
+    head_bias: Optional[Union[float, Tuple[float, ...]]] = None
 
     @nn.compact
     def __call__(self, x, train: bool = False):

@@ -25,7 +25,7 @@ through the eval-mode affine normalisation into the shared weights and the pseud
 """
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional, Sequence, Tuple
 
 import flax.linen as nn
 import jax
@@ -135,16 +135,23 @@ class DiscreteDispNet(nn.Module):
     num_layers: int = 18
     pose_num_layers: int = 18
     scales: Sequence[int] = (0, 1, 2, 3)
+    pose_net: bool = True   # False: ground-truth poses, no pose branch (translation None)
+    head_bias: Optional[Tuple[float, ...]] = None  # initial logits of the bins (--init_depth)
 
     def setup(self):
         self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
-                              num_output_channels=self.num_bins, activation=self.activation)
-        self.pose = PoseNet(num_layers=self.pose_num_layers)
+                              num_output_channels=self.num_bins, activation=self.activation,
+                              head_bias=self.head_bias)
+        if self.pose_net:
+            self.pose = PoseNet(num_layers=self.pose_num_layers)
 
     def __call__(self, batch, train: bool = False):
         images_aug = batch.images_aug
         moments = self.depth(images_aug[:, 0], train=train)
-        axisangle, translation = source_frame_poses(self.pose, images_aug, self.frame_ids, train)
+        axisangle = translation = None
+        if self.pose_net:
+            axisangle, translation = source_frame_poses(self.pose, images_aug, self.frame_ids,
+                                                        train)
         return DepthPoseOutputs(tuple(moments), axisangle, translation)
 
     def predict_depth(self, image, train: bool = False):
@@ -160,10 +167,12 @@ class SelfTeachingNet(nn.Module):
     teacher_num_layers: int = 18
     scales: Sequence[int] = (0, 1, 2, 3)
     second_activation: Callable = clip_scale
+    head_bias: Optional[float] = None  # the student's initial location-head bias
 
     def setup(self):
         self.depth = TwoHeadDepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
-                                     second_activation=self.second_activation)
+                                     second_activation=self.second_activation,
+                                     head_bias=self.head_bias)
         self.teacher = DepthNet(num_layers=self.teacher_num_layers, scales=(0,))
 
     def __call__(self, batch, train: bool = False):

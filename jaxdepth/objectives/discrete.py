@@ -16,9 +16,11 @@ disparity, Var[c] (1 / min_depth - 1 / max_depth)^2.
 from __future__ import annotations
 
 import functools
+from typing import Tuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxdepth.objectives import monodepth2 as md2
 
@@ -28,6 +30,33 @@ def bin_centres(num_bins: int, dtype=jnp.float32):
     if num_bins < 2:
         raise ValueError(f"discrete: num_bins must be >= 2, got {num_bins}")
     return jnp.linspace(0.0, 1.0, num_bins, dtype=dtype)
+
+
+def mean_logits(num_bins: int, mean: float) -> Tuple[float, ...]:
+    """Logits l_k = lam c_k whose softmax over the bin centres c_k has expectation `mean`
+    (0 < mean < 1): of all distributions over the bins with that mean, the one of maximum
+    entropy. --init_depth's start for the discrete volume (its heads' initial bias), as the
+    sigmoid heads start at the logit of their depth. E[c] grows strictly with lam (its
+    derivative is Var[c] > 0), so lam is found by bisection in float64."""
+    if not 0.0 < mean < 1.0:
+        raise ValueError(f"discrete: the initial mean disparity must lie in (0, 1), got {mean}")
+    c = np.arange(num_bins, dtype=np.float64) / (num_bins - 1)
+
+    def expectation(lam):
+        z = lam * c
+        p = np.exp(z - z.max())
+        return float(np.sum(p * c) / np.sum(p))
+
+    lo, hi = -1.0, 1.0
+    while expectation(lo) > mean:
+        lo *= 2.0
+    while expectation(hi) < mean:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if expectation(mid) < mean else (lo, mid)
+    lam = 0.5 * (lo + hi)
+    return tuple(float(v) for v in lam * c)
 
 
 def disparity_moments(logits, centres):

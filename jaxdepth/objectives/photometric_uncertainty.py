@@ -48,12 +48,14 @@ def scaled_error_nll(error, log_scale):
 def photometric_uncertainty_loss(outputs, batch, key, *, frame_ids, scales, min_depth=0.1,
                                  max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3,
                                  automask=True, identity_noise=1e-5,
-                                 sampling=geometry.sample_at_centers):
+                                 sampling=geometry.sample_at_centers,
+                                 pose_fn=md2.predicted_poses):
     """outputs: `vdn.VDNOutputs` with `scales` = log sigma_hat; sampling: where the warps read
-    (`geometry.SAMPLING`). Returns (loss, aux scalars)."""
+    (`geometry.SAMPLING`); pose_fn: the source poses (`monodepth2.POSE_SOURCES`: the pose
+    network's or batch.poses_gt). Returns (loss, aux scalars)."""
     images = batch.images
     _, _, height, width, _ = images.shape
-    T = md2.source_poses(outputs.axisangle, outputs.translation, frame_ids)
+    T = pose_fn(outputs, batch, frame_ids)
     identity = md2.identity_errors(images, ssim_alpha) if automask else None
     photo_terms, nll_terms, smooth_terms = [], [], []
     total = 0.0
@@ -75,10 +77,11 @@ def photometric_uncertainty_loss(outputs, batch, key, *, frame_ids, scales, min_
            "nll": jnp.mean(jnp.stack(nll_terms)),
            "smoothness": jnp.mean(jnp.stack(smooth_terms)),
            "mean_log_scale": jnp.mean(outputs.scales[0]),
-           "translation_norm": jnp.mean(jnp.linalg.norm(outputs.translation, axis=-1))}
+           "translation_norm": md2.translation_norm(T)}
     return loss, aux
 
 
 def make_objective(cfg):
     """Binds the config once."""
-    return functools.partial(photometric_uncertainty_loss, **md2.loss_settings(cfg))
+    return functools.partial(photometric_uncertainty_loss, **md2.loss_settings(cfg),
+                             pose_fn=md2.POSE_SOURCES[cfg.model.pose_source])
