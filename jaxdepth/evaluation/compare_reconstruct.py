@@ -162,7 +162,8 @@ def format_pixel_table(inputs) -> str:
 
 def plot_curves(inputs, path: str) -> str:
     """Precision, recall and F-score against the fraction kept, a line per model with an
-    uncertainty (a marker at 1.0 for those without), the ground-truth fusion dashed."""
+    uncertainty (a marker at 1.0 for those without); the ground-truth fusion's value in each
+    panel's title (a line at ~0.95 would squash the models' curves)."""
     fig = Figure(figsize=(13, 3.8))
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 3)
@@ -176,7 +177,7 @@ def plot_curves(inputs, path: str) -> str:
     for ax, key, name in zip(axes, ("precision", "recall", "fscore"),
                              ("precision", "recall", "F-score")):
         if ref:
-            ax.axhline(ref[key], ls="--", c="gray", label="GT depth fused")
+            ax.set_title(f"GT depth fused: {ref[key]:.3f}", fontsize=9)
         ax.set_xlabel("fraction of pixels kept")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
