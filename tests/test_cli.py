@@ -12,7 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from training_fixtures import BATCH, HEIGHT, REPO, WIDTH, make_dataset, subprocess_env
+from training_fixtures import (BATCH, HEIGHT, POSE_FLAG, REPO, WIDTH, make_dataset,
+                               subprocess_env)
 
 PY = sys.executable
 
@@ -31,7 +32,7 @@ def tiny_flags(data_root, run_dir, max_steps):
     # the same shapes and schedule as tests/training_fixtures.tiny_config (shared compiles)
     return ["bin/train.py", "--dataset=synthetic", f"--data_path={data_root}", "--img_ext=.png",
             f"--height={HEIGHT}", f"--width={WIDTH}", f"--batch_size={BATCH}", "--num_threads=1",
-            "--num_epochs=50", "--scheduler_step_size=40", f"--max_steps={max_steps}",
+            POSE_FLAG, "--num_epochs=50", "--scheduler_step_size=40", f"--max_steps={max_steps}",
             f"--run_dir={run_dir}", "--log_every=1", "--image_every=2", "--val_every=0",
             "--checkpoint_every=2", "--keep_checkpoints=2", "--progress=false"]
 
@@ -127,7 +128,8 @@ OWN_FLAG = {"train.py": "--batch_size", "evaluate.py": "--ext_disp_to_eval",
             "export_gt_depth.py": "--split_file", "make_synthetic.py": "--kind",
             "convert_weights.py": "--input", "reconstruct.py": "--scene",
             "precompute_superpixels.py": "--data_path", "demo_core.py": "--downsample",
-            "probe_posterior.py": "--max_images", "plane_sweep.py": "--strides"}
+            "probe_posterior.py": "--max_images", "plane_sweep.py": "--strides",
+            "compare_reconstructions.py": "--inputs"}
 
 
 @pytest.mark.parametrize("script", sorted(p.name for p in (REPO / "bin").glob("*.py")))

@@ -9,7 +9,8 @@ import sys
 import pytest
 
 from jaxdepth.training.loop import compilation_cache_dir
-from training_fixtures import BATCH, HEIGHT, REPO, WIDTH, make_dataset, subprocess_env
+from training_fixtures import (BATCH, HEIGHT, POSE_FLAG, REPO, WIDTH, make_dataset,
+                               subprocess_env)
 
 
 def test_cache_folder_follows_the_flag_jax_and_xdg():
@@ -31,7 +32,8 @@ def test_rerun_of_the_same_config_adds_nothing_to_the_cache(tmp_path):
     def train(run_dir, *extra):
         args = [sys.executable, "bin/train.py", "--dataset=synthetic", f"--data_path={data}",
                 "--img_ext=.png", f"--height={HEIGHT}", f"--width={WIDTH}",
-                f"--batch_size={BATCH}", "--num_threads=1", "--max_steps=1", "--val_every=0",
+                f"--batch_size={BATCH}", "--num_threads=1", POSE_FLAG, "--max_steps=1",
+                "--val_every=0",
                 "--image_every=0", "--progress=false", f"--run_dir={tmp_path / run_dir}", *extra]
         res = subprocess.run(args, capture_output=True, text=True, cwd=REPO,
                              env=subprocess_env(), timeout=600)

@@ -19,7 +19,8 @@ import time
 
 import pytest
 
-from training_fixtures import BATCH, HEIGHT, REPO, WIDTH, make_dataset, subprocess_env
+from training_fixtures import (BATCH, HEIGHT, POSE_FLAG, REPO, WIDTH, make_dataset,
+                               subprocess_env)
 
 PY = sys.executable
 
@@ -34,7 +35,7 @@ def train_args(data_root, run_dir, max_steps, *extra):
     # a flag given again in `extra` overrides these (absl keeps the last value)
     return ["bin/train.py", "--dataset=synthetic", f"--data_path={data_root}", "--img_ext=.png",
             f"--height={HEIGHT}", f"--width={WIDTH}", f"--batch_size={BATCH}", "--num_threads=1",
-            "--num_epochs=50", "--scheduler_step_size=40", f"--max_steps={max_steps}",
+            POSE_FLAG, "--num_epochs=50", "--scheduler_step_size=40", f"--max_steps={max_steps}",
             f"--run_dir={run_dir}", "--log_every=1", "--image_every=0", "--val_every=0",
             "--checkpoint_every=2", "--keep_checkpoints=3", "--progress=false", *extra]
 

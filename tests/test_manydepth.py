@@ -401,7 +401,9 @@ def trained(tmp_path_factory):
     from jaxdepth import methods
 
     cfg = tiny_config(tmp_path_factory.mktemp("data"), tmp_path_factory.mktemp("run"),
-                      loss=dict(method="manydepth"), model=dict(scales=(0,)),
+                      loss=dict(method="manydepth"),
+                      # ManyDepth's ResNet pose encoder: its BatchNorm statistics freeze too
+                      model=dict(scales=(0,), pose_num_layers=18),
                       multiframe=dict(num_depth_bins=8, freeze_teacher_epoch=1))
     method = methods.get(cfg)
     opt, _ = method.make_optimizer(cfg, steps_per_epoch=1)

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from jaxdepth.training import collapse
-from training_fixtures import BATCH, HEIGHT, REPO, WIDTH, make_dataset, subprocess_env
+from training_fixtures import (BATCH, HEIGHT, POSE_FLAG, REPO, WIDTH, make_dataset,
+                               subprocess_env)
 
 MIN_DEPTH, MAX_DEPTH = 0.1, 100.0
 
@@ -128,7 +129,8 @@ def test_cli_reports_data_devices_compiles_and_one_collapse_warning(tmp_path):
     run_dir = tmp_path / "run"
     args = [sys.executable, "bin/train.py", "--dataset=synthetic", f"--data_path={data}",
             "--img_ext=.png", f"--height={HEIGHT}", f"--width={WIDTH}", f"--batch_size={BATCH}",
-            "--num_threads=1", "--num_epochs=50", "--scheduler_step_size=40", "--max_steps=4",
+            "--num_threads=1", POSE_FLAG, "--num_epochs=50", "--scheduler_step_size=40",
+            "--max_steps=4",
             f"--run_dir={run_dir}", "--log_every=1", "--image_every=0", "--val_every=0",
             "--checkpoint_every=1000", "--automask_warmup_epochs=1", "--init_depth=99.9",
             "--progress=true"]

@@ -2,7 +2,9 @@
 
 One dataset per test session (3 short sequences at 192x64); every training test uses the same
 64x96, batch-2 configuration so the compiled step is shared through the persistent
-compilation cache.
+compilation cache. Its pose network is the demo's PoseCNN (configs/synthetic.flags,
+--pose_num_layers=0): the train step compiles in about 2/3 of the time it takes with the
+ResNet-18 pose encoder (20 s against 29 s, and 34 s against 47 s to a first step).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from jaxdepth.config import Config, replace
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 HEIGHT, WIDTH, BATCH = 64, 96, 2
+POSE_FLAG = "--pose_num_layers=0"     # the CLI tests' spelling of tiny_config's pose network
 
 
 def make_dataset(root: pathlib.Path) -> pathlib.Path:
@@ -30,6 +33,7 @@ def tiny_config(data_root, run_dir, **overrides) -> Config:
         Config(),
         data=dict(dataset="synthetic", data_path=str(data_root), img_ext=".png",
                   height=HEIGHT, width=WIDTH, num_threads=1),
+        model=dict(pose_num_layers=0),
         optim=dict(batch_size=BATCH, num_epochs=50, scheduler_step_size=40),
         run=dict(run_dir=str(run_dir), log_every=1, image_every=0, val_every=0,
                  checkpoint_every=1000, keep_checkpoints=2, progress=False),
