@@ -145,6 +145,8 @@ def test_monodepth2_command_line_trains_into_log_dir_model_name(tmp_path):
                 "--scales", 0, 1, 2, 3, "--frame_ids", 0, -1, 1,
                 "--log_dir", tmp_path / "logs", "--model_name", "mono_model",
                 "--num_workers", 1, "--weights_init", "scratch", "--num_epochs", 50,
+                # the tiny config's PoseCNN: the same compiled step as the other training tests
+                "--pose_model_type", "posecnn",
                 "--scheduler_step_size", 40, "--max_steps", 1, "--log_every", 1,
                 "--image_every", 0, "--val_every", 0, "--checkpoint_every", 1000,
                 "--keep_checkpoints", 2, "--progress=false")
@@ -153,8 +155,8 @@ def test_monodepth2_command_line_trains_into_log_dir_model_name(tmp_path):
     assert f"run directory: {run_dir}" in res.stdout
     got = dict(line[2:].split("=", 1) for line in (run_dir / "flags.txt").read_text().split())
     assert (got["run_dir"], got["img_ext"], got["scales"], got["frame_ids"],
-            got["num_threads"], got["weights_init"]) == (
-        str(run_dir), ".png", "0,1,2,3", "0,-1,1", "1", "")
+            got["num_threads"], got["weights_init"], got["pose_num_layers"]) == (
+        str(run_dir), ".png", "0,1,2,3", "0,-1,1", "1", "", "0")
     # absl did not take --log_dir as its log-file folder
     assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == ["mono_model"]
 
