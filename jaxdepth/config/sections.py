@@ -141,9 +141,9 @@ class ModelConfig:
         "at 0.5, i.e. about 2 min_depth; discrete: the bins' logits whose softmax has that "
         "mean disparity)")
     disp_restoring_bound: float = setting(
-        0.0, "monodepth2 / vdn / photometric_uncertainty: a disparity (location) head logit beyond +-this value gets "
-        "a gradient back toward it (models.layers.restoring_sigmoid; the outputs stay the "
-        "plain sigmoid's). "
+        0.0, "monodepth2 / vdn / photometric_uncertainty: a disparity (location) head logit "
+        "beyond +-this value gets a gradient back toward it (models.layers.restoring_sigmoid; "
+        "the outputs stay the plain sigmoid's). "
         "Guards training from random weights against the state where the whole map sits at "
         "--min_depth or --max_depth with no gradient. 0 = off (Monodepth2); 12 reaches "
         "within 0.6 % of both depth bounds at the default range")
