@@ -223,9 +223,7 @@ def test_baselines_under_the_scannet_protocol(name):
         pose_source="gt", init_depth=2.0, min_depth=0.1, max_depth=10.0)))
     params = _param_shapes(methods.get(cfg))["params"]
     assert "pose" not in params
-    spec = jax.eval_shape(lambda b: methods.get(cfg).model.init(jax.random.key(0), b),
-                          _spec_batch())
-    bias_shape = spec["params"]["depth"]["decoder"]["head_0"]["bias"].shape
+    bias_shape = params["depth"]["decoder"]["head_0"]["bias"].shape
     variables = methods.get(cfg).model.init(
         jax.random.key(0), jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), _spec_batch()))
     bias = np.asarray(variables["params"]["depth"]["decoder"]["head_0"]["bias"])
