@@ -378,3 +378,33 @@ def depth_mode(loc, scale, min_depth, max_depth):
     inv_neg = 4 * s2_n / (jnp.sqrt(mu_n**2 + 8 * s2_n) - mu_n)
     inv = jnp.clip(jnp.where(pos, inv_pos, inv_neg), 1.0 / max_depth, 1.0 / min_depth)
     return jnp.clip(1.0 / inv, min_depth, max_depth)
+
+
+def depth_median(loc, scale, min_depth, max_depth):
+    """Median of depth D = 1 / X, X ~ TN(loc, scale; 1 / max_depth, 1 / min_depth).
+
+    1 / x is decreasing, so P(D <= 1 / m) = P(X >= m) and the median of D is 1 / the median
+    of X, `ppf(0.5)`; in [min_depth, max_depth]. Unlike the mode (`depth_mode`), it does not
+    move toward the camera as the scale grows at a fixed location: for a narrow posterior
+    both are 1 / loc."""
+    dtype = _float_dtype(loc, scale, min_depth, max_depth)
+    low, high = jnp.asarray(1.0 / max_depth, dtype), jnp.asarray(1.0 / min_depth, dtype)
+    m = ppf(jnp.asarray(0.5, dtype), jnp.asarray(loc, dtype), jnp.asarray(scale, dtype), low,
+            high)
+    return jnp.clip(1.0 / jnp.clip(m, low, high), min_depth, max_depth)
+
+
+def depth_at_location(loc, scale, min_depth, max_depth):
+    """1 / loc clipped to [min_depth, max_depth]: the depth of the disparity mode (the mode of
+    X is its location where that is inside the interval). `scale` is not used; the
+    signature is `depth_mode`'s, so that the three point estimates are interchangeable."""
+    del scale
+    dtype = _float_dtype(loc, min_depth, max_depth)
+    inv = jnp.clip(jnp.asarray(loc, dtype), 1.0 / max_depth, 1.0 / min_depth)
+    return jnp.clip(1.0 / inv, min_depth, max_depth)
+
+
+# VDN's point estimates of depth, by --point_estimate: the paper's mode (Eq. 8), the median,
+# and the depth of the disparity mode.
+DEPTH_POINT_ESTIMATES = {"mode": depth_mode, "median": depth_median,
+                         "location": depth_at_location}

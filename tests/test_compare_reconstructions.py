@@ -93,6 +93,16 @@ def test_inputs_that_do_not_compare_are_refused(tmp_path, second, message):
         cr.compare([a, b], str(tmp_path / "out"), keep=70)
 
 
+def test_a_vdn_row_without_label_names_its_point_estimate_unless_the_mode(tmp_path):
+    mode = _write(tmp_path, "mode", {**_summary("vdn"), "point_estimate": "mode"})
+    median = _write(tmp_path, "median", {**_summary("vdn", offset=0.01),
+                                         "point_estimate": "median"})
+    old = _write(tmp_path, "old", _summary("vdn", offset=0.02))   # before the field existed
+    res = cr.compare([mode, median, old], str(tmp_path / "out"), keep=70)
+    assert [r["model"] for r in res["rows"]] == ["vdn", "vdn (median)", "vdn"]
+    assert "| vdn (median) | 0.110 (1.00) |" in res["markdown"]
+
+
 def test_cli_prints_the_table_and_bad_input_is_one_line(tmp_path):
     a = _write(tmp_path, "a", _summary("vdn"))
     script = str(REPO / "bin" / "compare_reconstructions.py")

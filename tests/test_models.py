@@ -276,6 +276,10 @@ def test_restoring_head_pulls_a_saturated_decoder_back_and_the_flag_builds_it():
     # the collapse warning's hint names the flag until it is set
     assert "--disp_restoring_bound=12" in methods.get(validate(Config())).collapse_hint()
     assert methods.get(cfg).collapse_hint() == ""
+    photometric = replace(Config(), loss=dict(method="photometric_uncertainty"))
+    assert "--disp_restoring_bound=12" in methods.get(validate(photometric)).collapse_hint()
+    assert methods.get(validate(replace(photometric, model=dict(
+        disp_restoring_bound=bound)))).collapse_hint() == ""
     # VDN: the location heads (of the images and of the VampPrior's pseudo-images), not the
     # scale heads
     vdn = methods.get(validate(replace(cfg, loss=dict(method="vdn"))))

@@ -333,6 +333,32 @@ def test_depth_mode_grads_finite():
     assert all(np.all(np.isfinite(v)) for v in g)
 
 
+def test_depth_median_is_one_over_the_scipy_disparity_median():
+    """The median of D = 1 / X is 1 / the median of X (1 / x decreasing): against scipy's
+    truncnorm ppf in float64, for locations inside and outside [1 / dmax, 1 / dmin]."""
+    dmin, dmax = 0.1, 10.0
+    lo, hi = 1.0 / dmax, 1.0 / dmin
+    mus = [0.1, 0.3, 1.0, 4.0, 9.9, -0.5, 12.0]
+    sigmas = [1e-4, 1e-2, 0.3, 1.0, 3.0]
+    mu, sigma = (np.array(v, F32).ravel() for v in np.meshgrid(mus, sigmas, indexing="ij"))
+    got = np.asarray(jax.jit(tn.depth_median, static_argnums=(2, 3))(mu, sigma, dmin, dmax),
+                     np.float64)
+    m, s = mu.astype(np.float64), sigma.astype(np.float64)
+    ref = 1.0 / stats.truncnorm.ppf(0.5, (lo - m) / s, (hi - m) / s, loc=m, scale=s)
+    np.testing.assert_allclose(got, ref, rtol=2e-5)
+    # a narrow posterior inside the interval: median, mode and 1 / loc agree
+    inside = (s < 1e-3) & (m - lo > 10 * s) & (hi - m > 10 * s)
+    np.testing.assert_allclose(got[inside], 1.0 / m[inside], rtol=1e-4)
+    mode = np.asarray(tn.depth_mode(mu, sigma, dmin, dmax), np.float64)
+    np.testing.assert_allclose(mode[inside], got[inside], rtol=1e-4)
+    # a wide one: the mode moves toward the camera, the median less so
+    wide = (s >= 1.0) & (m > lo) & (m < hi)
+    assert np.all(mode[wide] < got[wide])
+    at = np.asarray(tn.depth_at_location(mu, sigma, dmin, dmax), np.float64)
+    np.testing.assert_allclose(at, 1.0 / np.clip(m, lo, hi), rtol=1e-6)
+    assert set(tn.DEPTH_POINT_ESTIMATES) == {"mode", "median", "location"}
+
+
 def test_ndtri_exp_fallback_for_older_jax():
     """The ndtri_exp used on jax < 0.12 (which lacks it) against mpmath, value and slope."""
     import mpmath

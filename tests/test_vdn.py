@@ -246,6 +246,41 @@ def test_predicted_depth_is_the_mode_and_uncertainty_the_depth_variance(vdn_run)
         np.testing.assert_allclose(pred["uncertainty"][0, v, u, 0], var, rtol=0.15)
 
 
+def test_point_estimate_override_gives_the_median_or_the_location_and_keeps_the_posterior(
+        vdn_run):
+    """--point_estimate at evaluation (`model.with_point_estimate`): the same posterior, its
+    depth the scipy median of 1 / X or 1 / loc; refused for a checkpoint without one."""
+    from jaxdepth.config import ConfigError, replace
+    from jaxdepth.evaluation.model import load_checkpoint, with_point_estimate
+
+    _, run, _ = vdn_run
+    cfg, method, variables = load_checkpoint(str(run))
+    # scale ~1 (a posterior as wide as the rooms' late in training), where the three differ
+    cfg = replace(cfg, vdn=dict(num_test_samples=2, scale_init=1.0))
+    image = np.random.default_rng(1).random((1, 64, 96, 3)).astype(np.float32)
+    preds = {}
+    for est in ("mode", "median", "location"):
+        c, m = with_point_estimate(cfg, est)
+        assert c.vdn.point_estimate == est
+        preds[est] = m.predict(variables, image)
+    for est in ("median", "location"):
+        for k in ("loc", "scale", "uncertainty"):
+            np.testing.assert_array_equal(preds[est][k], preds["mode"][k])
+    lo, hi = 1.0 / cfg.model.max_depth, 1.0 / cfg.model.min_depth
+    loc, sd = preds["mode"]["loc"].astype(np.float64), preds["mode"]["scale"].astype(np.float64)
+    np.testing.assert_allclose(preds["location"]["depth"], 1.0 / loc, rtol=1e-6)
+    med = scipy.stats.truncnorm.ppf(0.5, (lo - loc) / sd, (hi - loc) / sd, loc=loc, scale=sd)
+    np.testing.assert_allclose(preds["median"]["depth"], 1.0 / med, rtol=2e-4)
+    assert np.all(sd > 0.9)
+    # the mode lies nearer than the median and 1 / loc at this width (tests/test_truncnorm.py)
+    assert np.all(preds["mode"]["depth"] < 0.97 * preds["median"]["depth"])
+    assert np.all(preds["median"]["depth"] < preds["location"]["depth"])
+    mono = replace(cfg, loss=dict(method="monodepth2"))
+    with pytest.raises(ConfigError, match="--point_estimate=median: only for VDN"):
+        with_point_estimate(mono, "median")
+    assert with_point_estimate(mono, "")[0] is mono
+
+
 def test_evaluate_uncertainty_writes_table_json_and_plots(vdn_run, tmp_path):
     root, run, _ = vdn_run
     out = tmp_path / "vdn_eval.json"

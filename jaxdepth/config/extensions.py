@@ -37,6 +37,11 @@ class VDNConfig:
         0.05, "VDN: scale = clip(scale_init + scale_gain * linear head output, 1e-6, 3); "
         "the head's initial output is about +-0.3, so the initial scale spreads by "
         "+-0.3 scale_gain")
+    point_estimate: str = setting(
+        "mode", "VDN: the depth evaluation reports: mode (the posterior's mode in depth, VDN "
+        "Eq. 8, the paper's), median (1 / the disparity median, also the depth median) or "
+        "location (1 / the location, the disparity mode); the mode moves toward the camera "
+        "as the scale grows, the other two do not", choices=("mode", "median", "location"))
     num_bins: int = setting(128, "discrete: number of disparity bins")
     teacher_checkpoint: str = setting(
         "", "self_teaching: run directory of the trained Monodepth2 teacher")

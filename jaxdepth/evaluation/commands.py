@@ -60,7 +60,8 @@ def evaluate(opts: EvaluateFlags) -> None:
         split_file=opts.split_file or str(shipped_split_file(opts.split)), gt=opts.gt,
         gt_file=opts.gt_depths, scaling=opts.scaling,
         pred_depth_scale_factor=opts.pred_depth_scale_factor, post_process=opts.post_process,
-        num_test_samples=opts.num_test_samples, ext_disp=opts.ext_disp_to_eval,
+        num_test_samples=opts.num_test_samples, point_estimate=opts.point_estimate,
+        ext_disp=opts.ext_disp_to_eval,
         ext_disp_indices=str(splits_dir() / EIGEN_TO_BENCHMARK_IDS)
         if opts.eval_eigen_to_benchmark else "", save_pred_disps=save_disps,
         baselines=opts.baselines, train_split_file=opts.train_split_file,
@@ -123,7 +124,7 @@ def reconstruct(opts: ReconstructFlags) -> None:
         opts.checkpoint, opts.scene, opts.output_dir, voxel_size=opts.voxel_size,
         truncation=opts.truncation, frame_stride=opts.frame_stride, keep_percents=keep,
         scaling=opts.scaling, eps=opts.eps, max_fuse_depth=opts.max_fuse_depth,
-        batch_size=opts.batch_size, progress=opts.progress)
+        batch_size=opts.batch_size, progress=opts.progress, point_estimate=opts.point_estimate)
     print(res["table"])
     print(f"wrote {len(res['files'])} files to {res['output_dir']}")
 

@@ -51,8 +51,15 @@ def load_summary(path: str) -> Dict:
     return summary
 
 
+def default_label(summary) -> str:
+    """A row's label without label=: its method, and VDN's point estimate when that is not the
+    paper's mode ("vdn (median)")."""
+    estimate = summary.get("point_estimate") or "mode"
+    return summary["method"] + ("" if estimate == "mode" else f" ({estimate})")
+
+
 def parse_inputs(specs: Sequence[str]) -> List[Tuple[str, str]]:
-    """'label=path' or 'path' (labelled by its method later) -> [(label, path)]."""
+    """'label=path' or 'path' (labelled by `default_label` later) -> [(label, path)]."""
     out = []
     for spec in specs:
         label, sep, path = spec.partition("=")
@@ -82,7 +89,7 @@ def table_rows(inputs: Sequence[Tuple[str, Dict]], keep: float) -> List[Dict]:
         full = _row_at(s, 100.0)
         if full is None:
             raise ValueError(f"{s['_file']}: no unmasked (keep 100 %) prediction row")
-        row = {"model": label or s["method"], "method": s["method"]}
+        row = {"model": label or default_label(s), "method": s["method"]}
         row.update({k: s["depth_metrics"].get(k, math.nan) for k in DEPTH_COLUMNS})
         unc = s.get("uncertainty_metrics") or {}
         row["ause_abs_rel"] = unc.get("ause_abs_rel", math.nan)
@@ -156,7 +163,7 @@ def format_pixel_table(inputs) -> str:
                 cells.append("-")
             else:
                 cells.append(f"{_fmt(r['spearman'])} ({r['pixel_share']:.2f})")
-        lines.append(f"| {label or s['method']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {label or default_label(s)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -173,7 +180,7 @@ def plot_curves(inputs, path: str) -> str:
         x = [r["fraction_kept"] for r in sweep]
         for ax, key in zip(axes, ("precision", "recall", "fscore")):
             ax.plot(x, [r[key] for r in sweep], "o-" if len(x) > 1 else "s", ms=4,
-                    label=label or s["method"])
+                    label=label or default_label(s))
     for ax, key, name in zip(axes, ("precision", "recall", "fscore"),
                              ("precision", "recall", "F-score")):
         if ref:

@@ -25,7 +25,7 @@ from jaxdepth.data.splits import read_split_file
 from jaxdepth.evaluation import moving as evm
 from jaxdepth.evaluation import multiframe as mfe
 from jaxdepth.evaluation import uncertainty as evu
-from jaxdepth.evaluation.model import load_model
+from jaxdepth.evaluation.model import load_model, with_point_estimate
 from jaxdepth.evaluation.predict import predict_maps, predict_split, supports_post_process
 from jaxdepth.evaluation.protocol import (evaluate_predictions, format_table,
                                           resize_disparity_to_depth, zoomed_ground_truth)
@@ -45,7 +45,8 @@ class DepthEvaluation:
     from an exported .npz; scaling: 'median', 'none' or 'both' (a row per scaling);
     pred_depth_scale_factor: depths are multiplied by it before any median scaling (5.4 for
     Monodepth2's stereo models); post_process: Monodepth2's flip-and-average of the model's
-    disparity; num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN).
+    disparity; num_test_samples > 0 overrides the checkpoint's --num_test_samples (VDN), and
+    a point_estimate its --point_estimate (VDN: mode, median, location).
     ext_disp: an (N, H, W) .npy of disparities (Monodepth2's --ext_disp_to_eval layout)
     evaluated by the same protocol, as 'ext_disp (<scaling> scaling)' rows beside the model's
     (or alone without a checkpoint); ext_disp_indices: a .npy of indices selecting its maps
@@ -79,6 +80,7 @@ class DepthEvaluation:
     pred_depth_scale_factor: float = 1.0
     post_process: bool = False
     num_test_samples: int = 0
+    point_estimate: str = ""
     ext_disp: str = ""
     ext_disp_indices: str = ""
     save_pred_disps: str = ""
@@ -333,10 +335,13 @@ def evaluate_checkpoint(req: DepthEvaluation) -> Dict:
     described, disps, maps, mf_info = [], None, {}, {}
     if req.checkpoint:
         cfg, method, variables, desc = load_model(req.checkpoint)
-        described.append(desc)
         if req.num_test_samples:
             cfg = replace(cfg, vdn=dict(num_test_samples=req.num_test_samples))
             method = methods.get(cfg)
+        if req.point_estimate:
+            cfg, method = with_point_estimate(cfg, req.point_estimate)
+            desc += f", depth: the posterior's {req.point_estimate}"
+        described.append(desc)
     if ext is not None:
         described.append(ext_desc)
     if req.checkpoint:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 
 from jaxdepth import methods
-from jaxdepth.config import Config
+from jaxdepth.config import Config, ConfigError, replace
 from jaxdepth.methods.monodepth2 import weights_folder_config
 from jaxdepth.models import pretrained
 from jaxdepth.training import checkpoint as ckpt_lib
@@ -47,3 +47,16 @@ def _load_monodepth2(path: str):
             f"{info['num_layers']}, {info['width']}x{info['height']}"
             f"{', trained with stereo' if info['use_stereo'] else ''}")
     return cfg, methods.get(cfg), info["variables"], desc
+
+
+def with_point_estimate(cfg: Config, point_estimate: str):
+    """-> (config, method) predicting with VDN's --point_estimate (mode, median, location)
+    instead of the checkpoint's; "" keeps it. ConfigError naming the flag for a checkpoint
+    without a disparity posterior."""
+    if not point_estimate:
+        return cfg, methods.get(cfg)
+    if cfg.loss.method != "vdn":
+        raise ConfigError(f"--point_estimate={point_estimate}: only for VDN checkpoints (this "
+                          f"one is --method={cfg.loss.method}, with no disparity posterior)")
+    cfg = replace(cfg, vdn=dict(point_estimate=point_estimate))
+    return cfg, methods.get(cfg)

@@ -44,7 +44,7 @@ from jaxdepth.data.calib import scale_intrinsics
 from jaxdepth.data.scannet import ScanNetScene, depth_to_image_grid
 from jaxdepth.data.synthetic import indoor
 from jaxdepth.evaluation import uncertainty as evu
-from jaxdepth.evaluation.model import load_checkpoint
+from jaxdepth.evaluation.model import load_checkpoint, with_point_estimate
 from jaxdepth.recon import metrics as mesh_metrics, tsdf
 
 DEFAULT_KEEP = (100, 90, 80, 70, 60, 50, 40, 30)
@@ -248,15 +248,18 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
                       voxel_size: float = 0.05, truncation: float = 0.20,
                       frame_stride: int = 10, keep_percents: Sequence[float] = DEFAULT_KEEP,
                       scaling: str = "auto", eps: float = 0.05, max_fuse_depth: float = 8.0,
-                      batch_size: int = 4, progress: bool = True) -> Dict:
+                      batch_size: int = 4, progress: bool = True,
+                      point_estimate: str = "") -> Dict:
     """Predict, fuse, mesh and score one scene (module docstring). Writes into output_dir
     (default <run_dir>/reconstruction/<scene>): mesh_keep<P>.ply, mesh_gt_depth.ply,
-    reconstruction.{csv,md,json} and reconstruction_curves.png. Returns a summary dict with
+    reconstruction.{csv,md,json} and reconstruction_curves.png. point_estimate: VDN's depth
+    (mode, median, location; "" = the checkpoint's, `model.with_point_estimate`). Returns a summary dict with
     'rows' (COLUMNS), 'table', 'depth_metrics', 'uncertainty_metrics', 'pixel_check'
     (`pixel_check` over the fused pixels), 'scaling', 'precision_monotone' and the written
     'files'."""
     scene, gt_mesh = load_scene(scene_dir)
     cfg, method, variables = _load_model(checkpoint)
+    cfg, method = with_point_estimate(cfg, point_estimate)
     scaling = choose_scaling(scaling, cfg)
     if not output_dir:
         run = _run_dir(checkpoint) or "."
@@ -321,9 +324,11 @@ def _summarise(cfg, scene, pred, rows, valid, scaling, eps, voxel, trunc, stride
     note = (f"depth scaling: {scaling} (per image; mean factor {np.mean(pred['ratio']):.4f}; "
             f"raw median(gt)/median(pred) mean {np.mean(pred['raw_ratio']):.4f}, std "
             f"{np.std(pred['raw_ratio']):.4f})")
+    estimate = cfg.vdn.point_estimate if cfg.loss.method == "vdn" else ""
     header = (f"{scene.name}: {len(pred['frames'])} frames (every {stride}th, "
               f"{pred['skipped_invalid_pose']} skipped for invalid poses), "
-              f"{cfg.loss.method} (pose_source={cfg.model.pose_source}), voxel {voxel} m, "
+              f"{cfg.loss.method} (pose_source={cfg.model.pose_source}"
+              f"{f', depth: the posterior {estimate}' if estimate else ''}), voxel {voxel} m, "
               f"truncation {trunc} m, eps {eps} m, fused depth <= {limit} m\n{note}")
     table = header + "\n" + format_table(rows)
     if unc is None:
@@ -334,7 +339,8 @@ def _summarise(cfg, scene, pred, rows, valid, scaling, eps, voxel, trunc, stride
     check = pixel_check(pred["depth"], pred["gt"], unc, valid, pred["material"])
     table += "\n" + format_pixel_check(check)
     return {"scene": scene.name, "method": cfg.loss.method,
-            "pose_source": cfg.model.pose_source, "scaling": scaling, "scaling_note": note,
+            "pose_source": cfg.model.pose_source, "point_estimate": estimate,
+            "scaling": scaling, "scaling_note": note,
             "rows": rows, "table": table, "pixel_check": check,
             "depth_metrics": {k: float(v) for k, v in depth_rows.items()},
             "uncertainty_metrics": unc_cols, "precision_monotone": monotone,

@@ -66,7 +66,9 @@ class Monodepth2Method(Method):
         return md2.make_objective(cfg)
 
     def collapse_hint(self) -> str:
-        if self.cfg.loss.method != "monodepth2" or self.cfg.model.disp_restoring_bound:
+        # the methods whose depth heads are Monodepth2's sigmoids (VDN has its own hint)
+        if (self.cfg.loss.method not in ("monodepth2", "photometric_uncertainty")
+                or self.cfg.model.disp_restoring_bound):
             return ""
         return ("From random weights, --disp_restoring_bound=12 keeps a gradient back from the "
                 "depth bounds (README, \"Depth at a bound\").")

@@ -5,7 +5,8 @@ uncertainty baselines are in `jaxdepth.methods.baselines`.
 
 `predict` returns 'disp' (scaled disparity whose inverse is the point estimate), 'depth',
 'uncertainty' (B, H, W, 1), 'scale' (the disparity scale map sigma) and 'loc' (its location
-mu). The depth is the mode of 1 / x (`truncnorm.depth_mode`, VDN Eq. 8) and the uncertainty
+mu). The depth is the mode of 1 / x (`truncnorm.depth_mode`, VDN Eq. 8; ``--point_estimate``
+chooses the median or 1 / mu instead, `truncnorm.DEPTH_POINT_ESTIMATES`) and the uncertainty
 the sample variance of 1 / x over ``--num_test_samples`` samples drawn with a fixed key
 (evaluation is deterministic).
 """
@@ -45,7 +46,8 @@ class VDNMethod(Monodepth2Method):
         sig, scale = self.model.apply(variables, image, train=False, method="predict_posterior")
         loc, _ = geometry.disp_to_depth(sig, m.min_depth, m.max_depth)
         low, high = vdn.disparity_bounds(m.min_depth, m.max_depth)
-        depth = truncnorm.depth_mode(loc, scale, m.min_depth, m.max_depth)
+        estimate = truncnorm.DEPTH_POINT_ESTIMATES[self.cfg.vdn.point_estimate]
+        depth = estimate(loc, scale, m.min_depth, m.max_depth)
         x = truncnorm.sample(jax.random.key(TEST_SAMPLE_SEED), loc, scale, low, high,
                              self.cfg.vdn.num_test_samples)
         # Sample variance (ddof = 1) of depth; jnp.var is two-pass (no E[d^2] - E[d]^2).
