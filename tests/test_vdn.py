@@ -275,6 +275,13 @@ def test_point_estimate_override_gives_the_median_or_the_location_and_keeps_the_
     # the mode lies nearer than the median and 1 / loc at this width (tests/test_truncnorm.py)
     assert np.all(preds["mode"]["depth"] < 0.97 * preds["median"]["depth"])
     assert np.all(preds["median"]["depth"] < preds["location"]["depth"])
+    from jaxdepth.config import validate
+
+    with pytest.raises(ConfigError, match="--point_estimate=location: only for --method=vdn"):
+        validate(replace(cfg, loss=dict(method="monodepth2"),
+                         vdn=dict(point_estimate="location")))
+    assert validate(replace(cfg, vdn=dict(point_estimate="median"))).vdn.point_estimate \
+        == "median"
     mono = replace(cfg, loss=dict(method="monodepth2"))
     with pytest.raises(ConfigError, match="--point_estimate=median: only for VDN"):
         with_point_estimate(mono, "median")

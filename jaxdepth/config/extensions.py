@@ -63,6 +63,9 @@ class VDNConfig:
         if self.prior_fixed_weight and self.prior != "vamp":
             raise ConfigError(f"--prior_fixed_weight={self.prior_fixed_weight}: only for "
                               "--prior=vamp (the fixed prior is already the fixed prior)")
+        if self.point_estimate != "mode" and cfg.loss.method != "vdn":
+            raise ConfigError(f"--point_estimate={self.point_estimate}: only for --method=vdn "
+                              f"(--method={cfg.loss.method} has no disparity posterior)")
         if self.kl_weight < 0:
             raise ConfigError(f"--kl_weight={self.kl_weight}: must be >= 0")
         if self.sample_batch < 0:
