@@ -288,6 +288,42 @@ def test_point_estimate_override_gives_the_median_or_the_location_and_keeps_the_
     assert with_point_estimate(mono, "")[0] is mono
 
 
+def test_validation_logs_the_location_abs_rel_beside_the_modes(vdn_run):
+    """VDN's validation pass: 'abs_rel' of its point estimate and 'abs_rel_location' of
+    1 / loc, each the median-scaled abs_rel of those maps computed here from `predict`."""
+    from jaxdepth import metrics
+    from jaxdepth.config import replace
+    from jaxdepth.evaluation.model import load_checkpoint, with_point_estimate
+    from jaxdepth.training import datasets
+
+    _, run, _ = vdn_run
+    cfg, _, variables = load_checkpoint(str(run))
+    # a wide posterior (as on the rooms late in training), where mode and location part
+    cfg, method = with_point_estimate(replace(cfg, vdn=dict(num_test_samples=2,
+                                                            scale_init=1.0),
+                                              run=dict(val_every=1)), "mode")
+    loader = datasets.build_loaders(cfg).val
+    val = method.validate(variables, loader, cfg)
+    gts, modes, locs = [], [], []
+    for batch in loader.epoch(0):
+        pred = method.predict(variables, batch.images[:, 0])
+        gts.extend(np.asarray(batch.depth_gt))
+        modes.extend(pred["depth"][..., 0])
+        locs.extend(1.0 / pred["loc"][..., 0])
+    ref = {name: metrics.evaluate_depth(gts, d, crop=None, min_depth=1e-3, max_depth=80.0,
+                                        scaling="median")["abs_rel"]
+           for name, d in (("mode", modes), ("location", locs))}
+    np.testing.assert_allclose([val["abs_rel"], val["abs_rel_location"]],
+                               [ref["mode"], ref["location"]], rtol=1e-9)
+    # median scaling absorbs most of the mode's near shift on this near-uniform posterior,
+    # but not all of it: the two are told apart at the tolerance above
+    assert abs(ref["mode"] - ref["location"]) > 1e-5 * ref["mode"]
+    assert val["select"] == val["abs_rel"]
+    # scored by its location, there is nothing to log beside it
+    cfg_l, method_l = with_point_estimate(cfg, "location")
+    assert "abs_rel_location" not in method_l.validate(variables, loader, cfg_l)
+
+
 def test_evaluate_uncertainty_writes_table_json_and_plots(vdn_run, tmp_path):
     root, run, _ = vdn_run
     out = tmp_path / "vdn_eval.json"

@@ -166,29 +166,41 @@ class Method:
         """(B, H, W, 1) depth the validation pass scores for `batch`."""
         return self.predict_batch(variables, batch)["depth"]
 
+    def _validation_depths(self, variables, batch) -> dict:
+        """{"": the depth validation scores and selects on, name: another estimate of the same
+        network whose abs_rel is logged beside it as 'abs_rel_<name>' (VDN: its location)}."""
+        return {"": self._validation_depth(variables, batch)}
+
     def validate(self, state, loader, cfg: Config) -> dict:
         """Median-scaled depth metrics on the validation split (its depth_gt at training
         resolution, capped at 80 m, no crop: an indicative number, not the Eigen protocol).
+        Other estimates of `_validation_depths` add 'abs_rel_<name>' (median-scaled).
         With a metric-scale term (--velocity_weight / --gps_weight) also 'metric_abs_rel'
         (no scaling) and 'scale_ratio' (median over images of median(gt) / median(pred)), and
         'select' (what the best checkpoint minimises) is metric_abs_rel: the median-scaled
         error would pick a checkpoint from before the scale was learned."""
         variables = self.variables(state)
-        gts, preds = [], []
+        gts, estimates = [], {}
         for i, batch in enumerate(loader.epoch(0)):
             if cfg.run.val_batches and i >= cfg.run.val_batches:
                 break
             if batch.depth_gt is None:
                 return {}
-            depth = self._validation_depth(variables, batch)
+            depths = self._validation_depths(variables, batch)
             gts.extend(np.asarray(batch.depth_gt))
-            preds.extend(depth[..., 0])
+            for name, depth in depths.items():
+                estimates.setdefault(name, []).extend(np.asarray(depth)[..., 0])
         if not gts:
             return {}
+        preds = estimates.pop("")
         res = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3, max_depth=80.0,
                                      scaling="median")
         out = {k: float(res[k]) for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1")}
         out["select"] = out["abs_rel"]
+        for name, other in estimates.items():
+            out[f"abs_rel_{name}"] = float(metrics.evaluate_depth(
+                gts, other, crop=None, min_depth=1e-3, max_depth=80.0,
+                scaling="median")["abs_rel"])
         if cfg.scale.velocity_weight > 0 or cfg.scale.gps_weight > 0:
             metric = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3,
                                             max_depth=80.0, scaling="none")

@@ -56,6 +56,17 @@ class VDNMethod(Monodepth2Method):
         return {"disp": 1.0 / depth, "depth": depth, "uncertainty": var, "scale": scale,
                 "loc": loc}
 
+    def _validation_depths(self, variables, batch) -> dict:
+        """The point estimate, and 1 / location beside it ('abs_rel_location' in the val
+        logs): a mode that drifts near as the scale grows shows as the two parting."""
+        pred = self.predict_batch(variables, batch)
+        out = {"": pred["depth"]}
+        if self.cfg.vdn.point_estimate != "location":
+            m = self.cfg.model
+            out["location"] = truncnorm.depth_at_location(pred["loc"], None, m.min_depth,
+                                                          m.max_depth)
+        return out
+
     def collapse_hint(self) -> str:
         vamp = (" With --prior=vamp, --prior_fixed_weight=0.1 bounds the KL whose gradient "
                 "drives it (README, \"VDN's VampPrior\")." if self.cfg.vdn.prior == "vamp"
