@@ -155,6 +155,19 @@ def test_posterior_stats_against_a_brute_force_count():
     np.testing.assert_allclose(stats["loc_std_per_image"],
                                np.quantile(stds, posterior.QUANTILES), atol=1e-12)
     assert stats["loc_quantiles"][3] == pytest.approx(float(np.median(loc)))
+    # the mode over 1 / loc against the argmax of the depth density on a grid (float64)
+    from jaxdepth import truncnorm
+
+    d = np.geomspace(1 / high, 1 / low, 200001)
+    ratio = []
+    for m, sd in zip(loc.ravel(), scale.ravel()):
+        log_pd = -((1 / d - m) ** 2) / (2 * sd**2) - 2 * np.log(d)
+        ratio.append(d[np.argmax(log_pd)] * m)
+    np.testing.assert_allclose(stats["mode_over_location_quantiles"],
+                               np.quantile(ratio, posterior.QUANTILES), rtol=2e-4)
+    jax_mode = np.asarray(truncnorm.depth_mode(loc, scale, 1 / high, 1 / low), np.float64)
+    np.testing.assert_allclose(np.quantile(jax_mode * loc, posterior.QUANTILES),
+                               stats["mode_over_location_quantiles"], rtol=1e-4)
     # the logit inverts the sigmoid of the scaled disparity; saturated values clip at ~16
     logit = posterior.location_logits(loc[2], low, high)
     np.testing.assert_allclose(low + (high - low) / (1 + np.exp(-logit)), loc[2], rtol=1e-9)
@@ -174,6 +187,8 @@ def test_probe_posterior_cli_reports_the_split_and_the_pseudo_images(vdn_run, tm
     assert probe["prior"] == "vamp" and probe["split"]["images"] == 3
     q = probe["split"]["loc_quantiles"]
     assert probe["low"] <= q[0] <= q[-1] <= probe["high"] and q == sorted(q)
+    r = probe["split"]["mode_over_location_quantiles"]
+    assert "mode_over_location" in res.stdout and 0 < r[0] <= r[-1] <= 1 + 1e-6
     # an untrained network: mu spread inside the range, not pinned at a bound
     assert probe["split"]["loc_at_far"] < 0.5 and probe["split"]["loc_at_near"] < 0.5
     bad = subprocess.run([PY, "bin/probe_posterior.py", f"--checkpoint={run}",

@@ -111,6 +111,29 @@ def test_reconstruct_cli_sweeps_uncertainty_and_writes_everything(root, tmp_path
     np.testing.assert_allclose(sum(shares), 1.0)
 
 
+def test_posterior_probe_and_point_estimate_on_a_scannet_run(root, tmp_path):
+    """bin/probe_posterior.py's probe reads a ScanNet run's scene list (not a KITTI split
+    file), and --point_estimate reaches the reconstruction's summary and header."""
+    from jaxdepth.evaluation import posterior
+    from jaxdepth.evaluation.reconstruct import reconstruct_scene
+
+    run = tmp_path / "vdn"
+    cfg = vdn_checkpoint(root, run)
+    res = posterior.probe_checkpoint(str(run), root,
+                                     os.path.join(root, "splits", "scannetv2_val.txt"),
+                                     max_images=2, batch_size=2)
+    split = res["split"]
+    assert split["images"] == 2 and res["pseudo_inputs"]["images"] == 2
+    q = split["loc_quantiles"]
+    assert 1 / cfg.model.max_depth <= q[0] <= q[-1] <= 1 / cfg.model.min_depth
+    r = split["mode_over_location_quantiles"]
+    assert 0 < r[0] <= r[-1] <= 1 + 1e-6
+    out = reconstruct_scene(str(run), os.path.join(root, "scene0001_00"), str(tmp_path / "o"),
+                            keep_percents=(100,), progress=False, point_estimate="location")
+    assert out["point_estimate"] == "location"
+    assert "depth: the posterior location" in out["table"].splitlines()[0]
+
+
 def test_reconstruct_monocular_rows_without_uncertainty(root, md2_run, tmp_path):
     from jaxdepth.evaluation.reconstruct import reconstruct_scene
 

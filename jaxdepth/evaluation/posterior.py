@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdepth.config import ConfigError
-from jaxdepth.evaluation.loader import eval_loader
+from jaxdepth.config import SCANNET_DATASETS, ConfigError, replace
+from jaxdepth.evaluation.loader import eval_loader, ordered_batches
 from jaxdepth.evaluation.model import load_checkpoint
 from jaxdepth.models.layers import AUGMENT_RNG
 from jaxdepth.models.outputs import SCALE_MAX, SCALE_MIN
@@ -48,15 +48,21 @@ def posterior_stats(loc: np.ndarray, scale: np.ndarray, low: float, high: float,
     quantiles (`QUANTILES`) of loc, scale and the location logit; the fractions of pixels with
     loc within `tol` (relative) of the lower bound 1 / max_depth ('loc_at_far') or the upper
     bound 1 / min_depth ('loc_at_near'), and with the scale at its clip; the quantiles over
-    images of each image's std of loc and of log(loc)."""
+    images of each image's std of loc and of log(loc); and of the depth mode (VDN Eq. 8) over
+    1 / loc, the depth of the location ('mode_over_location': 1 while sigma << loc, smaller
+    as the mode moves near with a widening posterior)."""
     loc = np.asarray(loc, np.float64)
     scale = np.asarray(scale, np.float64)
     flat = loc.reshape(len(loc), -1)
+    # VDN Eq. 8's depth mode for loc > 0, clipped to the depth range, times loc: 1 for a
+    # narrow posterior, below 1 where the mode has moved toward the camera
+    mode = np.clip(2.0 / (loc + np.sqrt(loc**2 + 8.0 * scale**2)), 1.0 / high, 1.0 / low)
     return {
         "images": int(len(loc)),
         "loc_quantiles": np.quantile(loc, QUANTILES).tolist(),
         "scale_quantiles": np.quantile(scale, QUANTILES).tolist(),
         "logit_quantiles": np.quantile(location_logits(loc, low, high), QUANTILES).tolist(),
+        "mode_over_location_quantiles": np.quantile(mode * loc, QUANTILES).tolist(),
         "loc_at_far": float(np.mean(loc <= low * (1 + tol))),
         "loc_at_near": float(np.mean(loc >= high * (1 - tol))),
         "scale_at_floor": float(np.mean(scale <= SCALE_MIN * (1 + tol))),
@@ -78,9 +84,7 @@ def probe_checkpoint(checkpoint: str, data_path: str, split_file: str, *,
                           "probe reads the truncated-normal posterior of --method=vdn")
     low, high = disparity_bounds(cfg.model.min_depth, cfg.model.max_depth)
     locs, scales = [], []
-    loader = eval_loader(data_path, (cfg.data.height, cfg.data.width), split_file,
-                         batch_size=batch_size, num_threads=num_threads, method=method,
-                         img_ext=img_ext)
+    loader = split_loader(cfg, method, data_path, split_file, batch_size, img_ext, num_threads)
     for batch in loader.epoch(0):
         out = method.predict(variables, batch.images[:, 0])
         locs.extend(out["loc"][..., 0])
@@ -144,14 +148,31 @@ def group_norms(jacobian) -> Dict[str, Dict[str, float]]:
     return {g: {k: v ** 0.5 for k, v in terms.items()} for g, terms in sorted(out.items())}
 
 
+def split_loader(cfg, method, data_path: str, split_file: str, batch_size: int = 4,
+                 img_ext: str = "", num_threads: int = 2, *, sources: bool = False):
+    """The test-time batches of a split, in order: a KITTI-format split file (with `sources`,
+    also the source frames the objective warps, and the poses with --pose_source=gt), or
+    for a ScanNet-format run a scene list of its data (targets every 10th frame, sources
+    and poses always)."""
+    if cfg.data.dataset in SCANNET_DATASETS:
+        from jaxdepth.training.datasets import make_scannet_dataset
+
+        ds = make_scannet_dataset(replace(cfg, data=dict(data_path=data_path)), split_file,
+                                  train=False)
+        return ordered_batches(ds, batch_size, num_threads)
+    extra = (dict(frame_ids=cfg.data.frame_ids, load_poses=cfg.model.pose_source == "gt")
+             if sources else {})
+    return eval_loader(data_path, (cfg.data.height, cfg.data.width), split_file,
+                       batch_size=batch_size, num_threads=num_threads, method=method,
+                       img_ext=img_ext, **extra)
+
+
 def first_batch(cfg, method, data_path: str, split_file: str, batch_size: int = 4,
                 img_ext: str = "", num_threads: int = 2):
     """The first batch of a split with the source frames the objective warps (test-time: no
     augmentation)."""
-    loader = eval_loader(data_path, (cfg.data.height, cfg.data.width), split_file,
-                         batch_size=batch_size, num_threads=num_threads, method=method,
-                         frame_ids=cfg.data.frame_ids, img_ext=img_ext,
-                         load_poses=cfg.model.pose_source == "gt")
+    loader = split_loader(cfg, method, data_path, split_file, batch_size, img_ext,
+                          num_threads, sources=True)
     return next(iter(loader.epoch(0)))
 
 
@@ -184,7 +205,8 @@ def format_probe(result: Dict) -> str:
         if stats is None:
             continue
         lines.append(f"{part + ' (' + str(stats['images']) + ' images)':<36s}{head}")
-        for name in ("loc", "scale", "logit", "loc_std_per_image", "log_loc_std_per_image"):
+        for name in ("loc", "scale", "logit", "mode_over_location", "loc_std_per_image",
+                     "log_loc_std_per_image"):
             key = name if name.endswith("per_image") else f"{name}_quantiles"
             lines.append(f"  {name:<34s}" + "".join(f"{v:10.4g}" for v in stats[key]))
         lines.append(f"  pixels at the far bound {stats['loc_at_far']:.1%}, at the near bound "
