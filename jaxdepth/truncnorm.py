@@ -317,8 +317,9 @@ def sample(key, loc, scale, low, high, num_samples):
     """Reparametrised samples (num_samples, *broadcast(loc, scale, low, high).shape).
 
     loc, scale: e.g. (B, H, W, 1) disparity posterior parameters; num_samples is a Python
-    int (static under jit). x = F^-1(u) with u ~ U(0, 1), so jax.grad flows to loc and scale (and the bounds) through the inverse CDF; gradients are
-    finite for any u that jax.random.uniform returns, including 0.
+    int (static under jit). x = F^-1(u) with u ~ U(0, 1), so jax.grad flows to loc and scale
+    (and the bounds) through the inverse CDF; gradients are finite for any u that
+    jax.random.uniform returns, including 0.
     """
     dtype = _float_dtype(loc, scale, low, high)
     shape = jnp.broadcast_shapes(*(jnp.shape(v) for v in (loc, scale, low, high)))

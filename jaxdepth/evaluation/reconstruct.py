@@ -253,10 +253,10 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
     """Predict, fuse, mesh and score one scene (module docstring). Writes into output_dir
     (default <run_dir>/reconstruction/<scene>): mesh_keep<P>.ply, mesh_gt_depth.ply,
     reconstruction.{csv,md,json} and reconstruction_curves.png. point_estimate: VDN's depth
-    (mode, median, location; "" = the checkpoint's, `model.with_point_estimate`). Returns a summary dict with
-    'rows' (COLUMNS), 'table', 'depth_metrics', 'uncertainty_metrics', 'pixel_check'
-    (`pixel_check` over the fused pixels), 'scaling', 'precision_monotone' and the written
-    'files'."""
+    (mode, median, location; "" = the checkpoint's, `model.with_point_estimate`). Returns a
+    summary dict with 'rows' (COLUMNS), 'table', 'depth_metrics', 'uncertainty_metrics',
+    'pixel_check' (`pixel_check` over the fused pixels), 'scaling', 'point_estimate',
+    'precision_monotone' and the written 'files'."""
     scene, gt_mesh = load_scene(scene_dir)
     cfg, method, variables = _load_model(checkpoint)
     cfg, method = with_point_estimate(cfg, point_estimate)
