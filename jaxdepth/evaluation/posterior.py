@@ -29,6 +29,7 @@ from jaxdepth.models.layers import AUGMENT_RNG
 from jaxdepth.models.outputs import SCALE_MAX, SCALE_MIN
 from jaxdepth.objectives.vdn import disparity_bounds
 from jaxdepth.training.collapse import BOUND_TOL
+from jaxdepth.training.datasets import make_scannet_dataset
 
 QUANTILES = (0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
 # a sigmoid output this close to 0 or 1 has a logit beyond +-16: no gradient to speak of
@@ -155,8 +156,6 @@ def split_loader(cfg, method, data_path: str, split_file: str, batch_size: int =
     for a ScanNet-format run a scene list of its data (targets every 10th frame, sources
     and poses always)."""
     if cfg.data.dataset in SCANNET_DATASETS:
-        from jaxdepth.training.datasets import make_scannet_dataset
-
         ds = make_scannet_dataset(replace(cfg, data=dict(data_path=data_path)), split_file,
                                   train=False)
         return ordered_batches(ds, batch_size, num_threads)
