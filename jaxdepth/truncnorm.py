@@ -385,9 +385,9 @@ def depth_median(loc, scale, min_depth, max_depth):
     """Median of depth D = 1 / X, X ~ TN(loc, scale; 1 / max_depth, 1 / min_depth).
 
     1 / x is decreasing, so P(D <= 1 / m) = P(X >= m) and the median of D is 1 / the median
-    of X, `ppf(0.5)`; in [min_depth, max_depth]. Unlike the mode (`depth_mode`), it does not
-    move toward the camera as the scale grows at a fixed location: for a narrow posterior
-    both are 1 / loc."""
+    of X, `ppf(0.5)`; in [min_depth, max_depth]. For a narrow posterior it is 1 / loc, as the
+    mode (`depth_mode`) is; as the scale grows at a fixed location it moves toward the camera
+    too, less than the mode, because the interval reaches further above loc than below."""
     dtype = _float_dtype(loc, scale, min_depth, max_depth)
     low, high = jnp.asarray(1.0 / max_depth, dtype), jnp.asarray(1.0 / min_depth, dtype)
     m = ppf(jnp.asarray(0.5, dtype), jnp.asarray(loc, dtype), jnp.asarray(scale, dtype), low,

@@ -13,6 +13,7 @@ from typing import Optional
 from absl import app
 
 from jaxdepth.config.errors import ConfigError
+from jaxdepth.config.extensions import POINT_ESTIMATES
 from jaxdepth.config.fields import setting
 from jaxdepth.config.flags import FLAGS, from_flags
 from jaxdepth.config.monodepth2 import MONODEPTH2_PARTS
@@ -20,8 +21,7 @@ from jaxdepth.data.gt_export import DEFAULT_GT
 from jaxdepth.data.splits import SHIPPED_SPLITS, splits_dir
 
 # VDN's --point_estimate at evaluation ("" = the checkpoint's).
-POINT_ESTIMATES = ("", "mode", "median", "location")
-POINT_ESTIMATE_DEFAULT = ""
+POINT_ESTIMATE_CHOICES = ("",) + POINT_ESTIMATES
 POINT_ESTIMATE_HELP = ("VDN: the depth of the posterior to score: mode (VDN Eq. 8), median or "
                        "location (1 / the disparity location); default: the checkpoint's "
                        "--point_estimate (mode unless trained otherwise)")
@@ -58,8 +58,8 @@ class EvaluateFlags:
                                 "directory)")
     num_test_samples: int = setting(0, "VDN: posterior samples for the depth variance (0 = the "
                                     "checkpoint's --num_test_samples)")
-    point_estimate: str = setting(POINT_ESTIMATE_DEFAULT, POINT_ESTIMATE_HELP,
-                                  choices=POINT_ESTIMATES)
+    point_estimate: str = setting("", POINT_ESTIMATE_HELP,
+                                  choices=POINT_ESTIMATE_CHOICES)
     materials: bool = setting(False, "with --uncertainty on synthetic data: uncertainty on "
                               "textureless vs textured materials (also <output>_materials.json)")
     multiframe: bool = setting(False, "ManyDepth: + previous frame (first frames: 1 frame)")
@@ -343,8 +343,8 @@ class ReconstructFlags:
                            choices=("auto", "median", "none"))
     eps: float = setting(0.05, "Distance threshold of precision / recall (m).")
     max_fuse_depth: float = setting(8.0, "Pixels deeper than this are not fused (0 = all).")
-    point_estimate: str = setting(POINT_ESTIMATE_DEFAULT, POINT_ESTIMATE_HELP,
-                                  choices=POINT_ESTIMATES)
+    point_estimate: str = setting("", POINT_ESTIMATE_HELP,
+                                  choices=POINT_ESTIMATE_CHOICES)
     batch_size: int = setting(4, "Prediction batch size.")
     progress: bool = setting(True, "Show progress bars.")
 

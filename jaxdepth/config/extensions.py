@@ -10,6 +10,10 @@ from jaxdepth.config.errors import ConfigError
 from jaxdepth.config.fields import setting
 
 
+# VDN's --point_estimate values (`truncnorm.DEPTH_POINT_ESTIMATES`), the paper's mode first.
+POINT_ESTIMATES = ("mode", "median", "location")
+
+
 @dataclass(frozen=True)
 class VDNConfig:
     """Variational Depth Networks and the uncertainty baselines (--method vdn, ...)."""
@@ -40,8 +44,9 @@ class VDNConfig:
     point_estimate: str = setting(
         "mode", "VDN: the depth evaluation reports: mode (the posterior's mode in depth, VDN "
         "Eq. 8, the paper's), median (1 / the disparity median, also the depth median) or "
-        "location (1 / the location, the disparity mode); the mode moves toward the camera "
-        "as the scale grows, the other two do not", choices=("mode", "median", "location"))
+        "location (1 / the location, the disparity mode); as the scale grows the mode moves "
+        "toward the camera, the median less (the truncation), the location not",
+        choices=POINT_ESTIMATES)
     num_bins: int = setting(128, "discrete: number of disparity bins")
     teacher_checkpoint: str = setting(
         "", "self_teaching: run directory of the trained Monodepth2 teacher")

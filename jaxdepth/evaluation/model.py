@@ -49,12 +49,12 @@ def _load_monodepth2(path: str):
     return cfg, methods.get(cfg), info["variables"], desc
 
 
-def with_point_estimate(cfg: Config, point_estimate: str):
+def with_point_estimate(cfg: Config, point_estimate: str, method=None):
     """-> (config, method) predicting with VDN's --point_estimate (mode, median, location)
-    instead of the checkpoint's; "" keeps it. ConfigError naming the flag for a checkpoint
-    without a disparity posterior."""
+    instead of the checkpoint's; "" keeps it (and `method`, the checkpoint's, when given).
+    ConfigError naming the flag for a checkpoint without a disparity posterior."""
     if not point_estimate:
-        return cfg, methods.get(cfg)
+        return cfg, method or methods.get(cfg)
     if cfg.loss.method != "vdn":
         raise ConfigError(f"--point_estimate={point_estimate}: only for VDN checkpoints (this "
                           f"one is --method={cfg.loss.method}, with no disparity posterior)")

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdepth import truncnorm
 from jaxdepth.config import SCANNET_DATASETS, ConfigError, replace
 from jaxdepth.evaluation.loader import eval_loader, ordered_batches
 from jaxdepth.evaluation.model import load_checkpoint
@@ -55,9 +56,9 @@ def posterior_stats(loc: np.ndarray, scale: np.ndarray, low: float, high: float,
     loc = np.asarray(loc, np.float64)
     scale = np.asarray(scale, np.float64)
     flat = loc.reshape(len(loc), -1)
-    # VDN Eq. 8's depth mode for loc > 0, clipped to the depth range, times loc: 1 for a
-    # narrow posterior, below 1 where the mode has moved toward the camera
-    mode = np.clip(2.0 / (loc + np.sqrt(loc**2 + 8.0 * scale**2)), 1.0 / high, 1.0 / low)
+    # the depth mode (VDN Eq. 8) times loc: 1 for a narrow posterior, below 1 where the mode
+    # has moved toward the camera
+    mode = np.asarray(truncnorm.depth_mode(loc, scale, 1.0 / high, 1.0 / low), np.float64)
     return {
         "images": int(len(loc)),
         "loc_quantiles": np.quantile(loc, QUANTILES).tolist(),

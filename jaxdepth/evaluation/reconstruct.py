@@ -259,7 +259,7 @@ def reconstruct_scene(checkpoint: str, scene_dir: str, output_dir: str = "", *,
     'precision_monotone' and the written 'files'."""
     scene, gt_mesh = load_scene(scene_dir)
     cfg, method, variables = _load_model(checkpoint)
-    cfg, method = with_point_estimate(cfg, point_estimate)
+    cfg, method = with_point_estimate(cfg, point_estimate, method)
     scaling = choose_scaling(scaling, cfg)
     if not output_dir:
         run = _run_dir(checkpoint) or "."
