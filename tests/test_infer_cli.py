@@ -97,6 +97,37 @@ def test_vdn_inference_writes_uncertainty_distinct_names_and_skips_own_outputs(v
     assert {p.name for p in folder.iterdir()} == set(before)
 
 
+def test_point_estimate_location_writes_one_over_the_posterior_location(vdn_run, tmp_path):
+    """--point_estimate=location: the depth file is 1 / the posterior's location (the
+    network's sigmoid mapped to depth, as Monodepth2's disp_to_depth does), not the
+    checkpoint's own mode, which lies nearer; the uncertainty maps do not change."""
+    import jax.numpy as jnp
+
+    from jaxdepth import geometry
+    from jaxdepth.evaluation.infer import infer as infer_images
+    from jaxdepth.evaluation.model import load_checkpoint
+
+    root, run = vdn_run
+    src = sorted(root.glob("*/*_sync/image_02/data/*.png"))[0]
+    rgb = cv2.resize(cv2.imread(str(src)), (WIDTH, HEIGHT), cv2.INTER_AREA)
+    cv2.imwrite(str(tmp_path / "b.png"), rgb)
+    out = {}
+    for estimate in ("", "location"):
+        folder = tmp_path / (estimate or "mode")
+        infer_images([str(tmp_path / "b.png")], str(run), str(folder), progress=False,
+                     log=lambda s: None, point_estimate=estimate)
+        out[estimate] = {k: np.load(folder / f"b_{k}.npy") for k in ("depth", "depth_var")}
+    cfg, method, variables = load_checkpoint(str(run))
+    x = jnp.asarray(rgb[..., ::-1].astype(np.float32)[None] / 255.0)
+    sig, _ = method.model.apply(variables, x, train=False, method="predict_posterior")
+    _, loc_depth = geometry.disp_to_depth(sig, cfg.model.min_depth, cfg.model.max_depth)
+    np.testing.assert_allclose(out["location"]["depth"], np.asarray(loc_depth)[0, ..., 0],
+                               rtol=2e-6)
+    # the untrained posterior is narrow: its mode is nearer by ~3e-5 (relative), > the rtol
+    assert np.all(out[""]["depth"] < out["location"]["depth"])
+    np.testing.assert_allclose(out["location"]["depth_var"], out[""]["depth_var"], rtol=1e-6)
+
+
 def test_an_output_that_would_overwrite_an_input_is_refused(vdn_run, tmp_path):
     root, run = vdn_run
     src = sorted(root.glob("*/*_sync/image_02/data/*.png"))[0]

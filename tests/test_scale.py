@@ -324,8 +324,9 @@ def test_train_step_passes_the_epoch_to_an_epoch_dependent_objective():
 
 
 def test_validation_selects_scale_supervised_checkpoints_without_median_scaling(tmp_path):
-    """With a velocity term the best checkpoint is chosen by the unscaled abs_rel: a model that
-    is exact up to a factor 2 scores 0 median-scaled but 0.5 metric."""
+    """With a velocity term, or with ground-truth poses (metric warps, the ScanNet protocol),
+    the best checkpoint is chosen by the unscaled abs_rel: a model that is exact up to a
+    factor 2 scores 0 median-scaled but 0.5 metric."""
     from types import SimpleNamespace
 
     rng = np.random.default_rng(0)
@@ -336,18 +337,21 @@ def test_validation_selects_scale_supervised_checkpoints_without_median_scaling(
             yield SimpleNamespace(depth_gt=gt, images=None)
 
     results = {}
-    for name, sc in (("plain", {}), ("velocity", dict(velocity_weight=0.1))):
-        cfg = tiny_config(tmp_path, tmp_path / "run", scale=sc)
+    for name, over in (("plain", {}), ("velocity", dict(scale=dict(velocity_weight=0.1))),
+                       ("gt_poses", dict(model=dict(pose_source="gt")))):
+        cfg = tiny_config(tmp_path, tmp_path / "run", **over)
         method = methods.get(cfg)
         method._validation_depth = lambda variables, batch: (batch.depth_gt / 2.0)[..., None]
         method.variables = staticmethod(lambda state: None)
         results[name] = method.validate(None, Loader(), cfg)
-    plain, vel = results["plain"], results["velocity"]
+    plain = results.pop("plain")
     assert plain["abs_rel"] == pytest.approx(0.0, abs=1e-9) and plain["select"] == plain["abs_rel"]
     assert "metric_abs_rel" not in plain
-    assert vel["abs_rel"] == pytest.approx(0.0, abs=1e-9)
-    assert vel["metric_abs_rel"] == pytest.approx(0.5) and vel["select"] == vel["metric_abs_rel"]
-    assert vel["scale_ratio"] == pytest.approx(2.0)
+    for name, metric in results.items():
+        assert metric["abs_rel"] == pytest.approx(0.0, abs=1e-9), name
+        assert metric["metric_abs_rel"] == pytest.approx(0.5), name
+        assert metric["select"] == metric["metric_abs_rel"], name
+        assert metric["scale_ratio"] == pytest.approx(2.0), name
 
 
 def test_method_wraps_its_objective_once(tmp_path):

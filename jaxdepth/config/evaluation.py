@@ -255,6 +255,7 @@ class InferFlags:
     """bin/infer.py: the model; the images are the positional arguments."""
     checkpoint: Optional[str] = setting(None, MODEL_HELP, required=True)
     output_dir: str = setting("", "where to write (default: beside the inputs)")
+    point_estimate: str = setting("", POINT_ESTIMATE_HELP, choices=POINT_ESTIMATE_CHOICES)
 
 
 @dataclass(frozen=True)

@@ -112,7 +112,8 @@ def infer(opts: InferFlags, inputs: Sequence[str]) -> None:
     paths = sum((list_images(p, log=print) for p in inputs), [])
     out = opts.output_dir or (target if os.path.isdir(target) else os.path.dirname(target))
     require_writable("output_dir", out or ".", is_dir=True)   # before loading the model
-    written = infer_images(paths, opts.checkpoint, out or ".")
+    written = infer_images(paths, opts.checkpoint, out or ".",
+                           point_estimate=opts.point_estimate)
     print(f"wrote {len(written)} files to {out or '.'}")
 
 

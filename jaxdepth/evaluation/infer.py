@@ -14,7 +14,7 @@ from tqdm.auto import tqdm
 from jaxdepth.config import Config
 from jaxdepth.data import io
 from jaxdepth.data.calib import normalised_intrinsics
-from jaxdepth.evaluation.model import load_checkpoint
+from jaxdepth.evaluation.model import load_checkpoint, with_point_estimate
 from jaxdepth.methods.pictures import colormap
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp")
@@ -94,17 +94,19 @@ def say_resize(size, cfg: Config, said: set, log) -> None:
 
 
 def infer(paths: List[str], checkpoint: str, output_dir: str, progress: bool = True,
-          log: Optional[Callable[[str], None]] = None) -> List[str]:
+          log: Optional[Callable[[str], None]] = None, point_estimate: str = "") -> List[str]:
     """Predicts each image at the training resolution, resizes back to the image size and
     writes `<name>_disp.png` (magma colour map) and `<name>_depth.npy` (float32 metres up to
     the model's scale), and for a method with uncertainty its maps (`write_prediction`), one
     distinct <name> per input (`output_stems`). Says (through `log`, default tqdm.write)
     once per input size what it resizes to. Returns the written paths. A multi-frame checkpoint
     (ManyDepth) reads `paths` as consecutive frames: each uses the one before it
-    (`infer_sequence`)."""
+    (`infer_sequence`). point_estimate: VDN's depth (mode, median, location; "" = the
+    checkpoint's, `model.with_point_estimate`)."""
     stems = output_stems(paths)
     check_inputs_and_outputs(paths, stems, output_dir)
     cfg, method, variables = load_checkpoint(checkpoint)
+    cfg, method = with_point_estimate(cfg, point_estimate, method)
     if hasattr(method, "predict_multi"):
         return infer_sequence(paths, method, variables, cfg, output_dir, progress=progress,
                               stems=stems)

@@ -175,10 +175,12 @@ class Method:
         """Median-scaled depth metrics on the validation split (its depth_gt at training
         resolution, capped at 80 m, no crop: an indicative number, not the Eigen protocol).
         Other estimates of `_validation_depths` add 'abs_rel_<name>' (median-scaled).
-        With a metric-scale term (--velocity_weight / --gps_weight) also 'metric_abs_rel'
-        (no scaling) and 'scale_ratio' (median over images of median(gt) / median(pred)), and
-        'select' (what the best checkpoint minimises) is metric_abs_rel: the median-scaled
-        error would pick a checkpoint from before the scale was learned."""
+        When the run's depth is metric, with a metric-scale term (--velocity_weight /
+        --gps_weight) or ground-truth poses (--pose_source=gt, the ScanNet protocol, whose
+        depth is scored and fused unscaled), also 'metric_abs_rel' (no scaling) and
+        'scale_ratio' (median over images of median(gt) / median(pred)), and 'select' (what
+        the best checkpoint minimises) is metric_abs_rel: the median-scaled error would pick
+        a checkpoint from before the scale was learned, or one with the wrong scale."""
         variables = self.variables(state)
         gts, estimates = [], {}
         for i, batch in enumerate(loader.epoch(0)):
@@ -201,13 +203,20 @@ class Method:
             out[f"abs_rel_{name}"] = float(metrics.evaluate_depth(
                 gts, other, crop=None, min_depth=1e-3, max_depth=80.0,
                 scaling="median")["abs_rel"])
-        if cfg.scale.velocity_weight > 0 or cfg.scale.gps_weight > 0:
+        if metric_depth(cfg):
             metric = metrics.evaluate_depth(gts, preds, crop=None, min_depth=1e-3,
                                             max_depth=80.0, scaling="none")
             out.update(metric_abs_rel=float(metric["abs_rel"]),
                        scale_ratio=float(metric["scale_ratio_median"]),
                        select=float(metric["abs_rel"]))
         return out
+
+
+def metric_depth(cfg: Config) -> bool:
+    """Whether the run's depth has metric scale: a velocity or GPS term ties it to metres, or
+    the warps use ground-truth poses (--pose_source=gt)."""
+    return (cfg.scale.velocity_weight > 0 or cfg.scale.gps_weight > 0
+            or cfg.model.pose_source == "gt")
 
 
 def available():
