@@ -6,10 +6,10 @@
 Writes <name>_disp.png (colour-mapped disparity) and <name>_depth.npy per image, on CPU; a VDN
 checkpoint also <name>_depth_var.npy (depth variance), <name>_depth_var.png (colour-mapped)
 and <name>_scale.npy (posterior scale); its depth is the posterior's mode, or with
---point_estimate=median / location that estimate. <name> is the image's stem, with its extension added
-where two inputs share a stem (a.jpg, a.png -> a_jpg, a_png). A folder's earlier outputs are
-not read as inputs. With a multi-frame checkpoint a folder is a video: each frame uses the
-one before it.
+--point_estimate=median / location that estimate. <name> is the image's stem, with its
+extension added where two inputs share a stem (a.jpg, a.png -> a_jpg, a_png). A folder's
+earlier outputs are not read as inputs. With a multi-frame checkpoint a folder is a video:
+each frame uses the one before it.
 """
 from absl import app
 
