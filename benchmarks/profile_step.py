@@ -96,6 +96,7 @@ def parse_hlo(text):
     """{instruction name: {"opcode", "calls", "op_name", "frame"}} over all computations,
     and {computation name: set of opcodes in it (following nested calls)}."""
     instrs, comps, current, meta = {}, collections.defaultdict(set), None, {}
+    conv_shape = {}
     calls_of = collections.defaultdict(set)
     for line in text.splitlines():
         if line.startswith(("HloModule", "FileNames", "FunctionNames", "FileLocations",
@@ -121,10 +122,14 @@ def parse_hlo(text):
                         "frame": int(frame.group(1)) if frame else None}
         comps[current].add(opcode)
         calls_of[current].update(called)
+        if opcode == "convolution":
+            instrs[name]["conv"] = conv_shape[current] = _conv_areas(rhs)
         if instrs[name]["op_name"] and (current not in meta or line.lstrip().startswith("ROOT")):
             meta[current] = (instrs[name]["op_name"], instrs[name]["frame"])
     # A fusion's own line often has no metadata; its root (or first) instruction's stands in.
     for ins in instrs.values():
+        if "conv" not in ins:
+            ins["conv"] = next((conv_shape[c] for c in ins["calls"] if c in conv_shape), None)
         if not ins["op_name"]:
             for c in ins["calls"]:
                 if c in meta:
@@ -142,6 +147,36 @@ def parse_hlo(text):
         return ops
 
     return instrs, {c: closure(c) for c in comps}
+
+
+def _conv_areas(rhs):
+    """(output spatial area, window area) of an HLO convolution's text."""
+    shape = re.match(r"\s*\w+\[([\d,]*)\]", rhs)
+    window = re.search(r"window=\{size=([\dx]+)", rhs)
+    labels = re.search(r"dim_labels=\w+_\w+->(\w+)", rhs)
+    if not (shape and labels):
+        return None
+    dims = [int(d) for d in shape.group(1).split(",") if d]
+    out = 1
+    for i, label in enumerate(labels.group(1)):
+        if label.isdigit() and i < len(dims):
+            out *= dims[i]
+    win = 1
+    for d in (window.group(1).split("x") if window else ()):
+        win *= int(d)
+    return out, win
+
+
+def conv_role(instr):
+    """forward / input gradient / weight gradient for a convolution thunk. JAX's VJP of a
+    convolution is two convolutions: the input's gradient slides the (reversed) kernel over
+    the output's gradient, so its window is the kernel and its output the input map; the
+    kernel's gradient slides the output's gradient over the input, so its window is the
+    feature map and its output the kernel's few taps (XLA's layout pass drops that one's
+    op name, so the window decides)."""
+    if instr.get("conv") and instr["conv"][1] > instr["conv"][0]:
+        return "weight gradient"
+    return "input gradient" if "transpose(" in instr["op_name"] else "forward"
 
 
 def kind_of(instr, comp_ops):
@@ -212,7 +247,8 @@ def thunk_events(xplane_path):
 
 
 def breakdown(events, instrs, comp_ops, chain, steps):
-    by = {k: collections.Counter() for k in ("kind", "phase", "component", "thunk")}
+    by = {k: collections.Counter()
+          for k in ("kind", "phase", "component", "conv_role", "thunk")}
     unmatched = 0
     for name, ns in events:
         ins = instrs.get(name)
@@ -227,6 +263,8 @@ def breakdown(events, instrs, comp_ops, chain, steps):
         phase = phase_of(ins, frames)
         by["kind"][kind] += ns
         by["phase"][phase] += ns
+        if kind == "convolution":
+            by["conv_role"][conv_role(ins)] += ns
         by["component"][component_of(ins, frames)] += ns
         by["thunk"][f"{name} ({kind}, {phase})"] += ns
     total = sum(ns for _, ns in events) or 1
@@ -295,7 +333,7 @@ def child(args):
 
 def markdown_rows(res, top=8):
     lines = []
-    for key in ("kind", "phase", "component"):
+    for key in ("kind", "phase", "component", "conv_role"):
         parts = [f"{r['name']} {100 * r['fraction']:.1f} %" for r in res[key][:top]
                  if r["fraction"] >= 0.005]
         lines.append(f"- by {key}: " + ", ".join(parts))
@@ -341,7 +379,7 @@ def main(argv=None):
         print(f"\n{c} at {w}x{h}: {row['traced_wall_s_per_step']:.3f} s / step traced, "
               f"{row['untraced_median_s']:.3f} s untraced; thunk time "
               f"{row['thunk_ms_per_step']:.0f} ms / step over the worker threads")
-        for key in ("kind", "phase", "component"):
+        for key in ("kind", "phase", "component", "conv_role"):
             print(common.format_table(["name", "ms_per_step", "fraction"], row[key][:12]))
         print("top thunks:")
         print(common.format_table(["name", "ms_per_step", "fraction"], row["thunk"][:10]))

@@ -55,6 +55,37 @@ def test_profile_breakdown_attributes_thunks_to_their_operations(tmp_path):
     for key in ("kind", "phase", "component"):
         assert abs(sum(r["fraction"] for r in res[key]) - 1.0) < 1e-6
     assert {r["name"] for r in res["phase"]} <= {"forward", "?"}
+    assert {r["name"] for r in res["conv_role"]} == {"forward"}
+
+
+def test_profile_breakdown_tells_the_convolution_gradients_apart(tmp_path):
+    """The VJP of a convolution w.r.t. its input and its kernel: profile_step labels the
+    three convolutions of value-and-grad as forward, input gradient (window = the 3x3
+    kernel, output = the 32x32 map) and weight gradient (window = the map, output = the
+    kernel's taps), each once."""
+    import jax
+    import jax.numpy as jnp
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import profile_step
+
+    def loss(x, w):
+        y = jax.lax.conv_general_dilated(x, w, (1, 1), ((1, 1), (1, 1)),
+                                         dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return (y * y).sum()
+
+    x = jnp.ones((2, 32, 32, 8))
+    w = jnp.ones((3, 3, 8, 16))
+    compiled = jax.jit(jax.grad(loss, argnums=(0, 1))).lower(x, w).compile()
+    text = compiled.as_text()
+    instrs, _ = profile_step.parse_hlo(text)
+    roles = sorted(profile_step.conv_role(i) for i in instrs.values()
+                   if i["opcode"] == "convolution")
+    assert roles == ["forward", "input gradient", "weight gradient"], roles
+    res = profile_step.profile_compiled(compiled, lambda: compiled(x, w), 2,
+                                        str(tmp_path / "trace"))
+    assert {r["name"] for r in res["conv_role"]} == {"forward", "input gradient",
+                                                      "weight gradient"}
 
 
 def test_profile_infer_attributes_the_two_frame_inference_to_the_cost_volume(tmp_path):
@@ -76,3 +107,20 @@ def test_profile_infer_attributes_the_two_frame_inference_to_the_cost_volume(tmp
     components = {r["name"] for r in row["component"]}
     assert "cost_volume.py:_matching_cost" in components, components
     assert "geometry.py:bilinear_sample.<locals>.gather" in components, components
+
+
+def test_bench_layers_formulations_agree_with_xla():
+    """benchmarks/bench_layers.py on tiny shapes: the tap-wise max-pool gradient equals
+    XLA's bit for bit, and the im2col weight gradient and the patch-matmul convolution
+    agree with XLA's convolution (strided and reflection-padded cases included)."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import bench_layers
+
+    rows, ok = bench_layers.section_pool([(2, 10, 14, 4)], reps=1)
+    assert ok and rows[0]["grads_bit_equal"]
+    layers = [((2, 9, 13, 3), 7, 2, 3, 8), ((2, 6, 10, 4), 3, 1, 1, 5),
+              ((1, 7, 9, 4), 3, 2, 1, 6), ((2, 6, 8, 4), 3, 1, 0, 3)]
+    for which in ("weight_grad", "conv_matmul"):
+        rows, ok = bench_layers.section_convs(layers, reps=1, which=which)
+        assert ok and len(rows) == len(layers), rows
+        assert all(r["max_rel_err"] < 1e-4 for r in rows)

@@ -9,8 +9,8 @@ from flax import linen as nn
 
 import jaxdepth.models as models
 from jaxdepth.models import DepthDecoder, PoseDecoder, ResnetEncoder
-from jaxdepth.models.layers import (BatchNorm, conv, restoring_sigmoid, small_input_conv,
-                                    upsample_nearest2x)
+from jaxdepth.models.layers import (BatchNorm, conv, max_pool, restoring_sigmoid,
+                                    small_input_conv, upsample_nearest2x)
 
 
 def _numpy_variables(init, *args, seed=0):
@@ -161,6 +161,46 @@ def test_conv_layer_on_a_tiny_map_lowers_to_a_matmul():
     small, large = lowered(2, 3), lowered(6, 6)
     assert "convolution" not in small and "dot_general" in small
     assert "convolution" in large
+
+
+def _max_pool_grad_loop(x, g, size=3, stride=2, pad=1):
+    """Brute force: each window's gradient to its first maximum in row-major order, as
+    torch's MaxPool2d does."""
+    b, h, w, c = x.shape
+    xp = np.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=-np.inf)
+    dxp = np.zeros(xp.shape, np.float64)
+    for n in range(b):
+        for oi in range(g.shape[1]):
+            for oj in range(g.shape[2]):
+                for ch in range(c):
+                    win = xp[n, oi * stride:oi * stride + size, oj * stride:oj * stride + size, ch]
+                    k = int(np.argmax(win))   # first maximum, row-major
+                    dxp[n, oi * stride + k // size, oj * stride + k % size, ch] += g[n, oi, oj, ch]
+    return dxp[:, pad:pad + h, pad:pad + w, :]
+
+
+@pytest.mark.parametrize("shape", [(2, 9, 11, 3), (1, 8, 12, 2), (2, 5, 4, 1)])
+def test_max_pool_values_and_first_maximum_gradient(shape):
+    """layers.max_pool: the values of nn.max_pool (torch's -inf padding), and a gradient
+    that a brute-force loop over windows confirms (first maximum in row-major order, summed
+    where windows overlap), on inputs with many ties (ReLU zeros, values on a 0.5 grid).
+    It also equals JAX's own gradient of nn.max_pool bit for bit, so a model trains the
+    same."""
+    rng = np.random.default_rng(sum(shape))
+    x = np.maximum(np.round(rng.standard_normal(shape) * 2) / 2, 0).astype(np.float32)
+    x[0, :3, :3, 0] = 0.0    # a window of equal values
+
+    def pooled(v):
+        return nn.max_pool(v, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+
+    y, vjp = jax.vjp(max_pool, jnp.asarray(x))
+    y_ref, vjp_ref = jax.vjp(pooled, jnp.asarray(x))
+    np.testing.assert_array_equal(y, y_ref)
+    g = rng.standard_normal(y.shape).astype(np.float32)
+    (dx,) = vjp(jnp.asarray(g))
+    np.testing.assert_allclose(dx, _max_pool_grad_loop(x, g), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(dx, vjp_ref(jnp.asarray(g))[0])
+    assert np.count_nonzero(dx) < dx.size   # the ties sent some pixels nothing
 
 
 def test_upsample_nearest_matches_numpy_repeat():

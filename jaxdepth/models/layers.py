@@ -7,6 +7,8 @@
   convolution whose input is spatially smaller than its kernel runs as one matmul
   (`small_input_conv`).
 - `upsample_nearest2x`: nearest-neighbour x2 upsampling by broadcasting (no gather).
+- `max_pool`: ResNet's 3x3 / 2 max pooling (torch's MaxPool2d padding semantics) whose
+  gradient is computed tap by tap instead of by XLA's select-and-scatter.
 - `restoring_sigmoid`: the sigmoid in the forward pass whose saturated inputs keep a gradient
   back toward range (an opt-in guard against the disparity heads' absorbing state).
 - `AUGMENT_RNG`: the rng stream of train-time randomness inside a network.
@@ -121,6 +123,69 @@ def upsample_nearest2x(x: jax.Array) -> jax.Array:
     b, h, w, c = x.shape
     x = jnp.broadcast_to(x[:, :, None, :, None, :], (b, h, 2, w, 2, c))
     return x.reshape(b, 2 * h, 2 * w, c)
+
+
+def _pool_taps(xp, size, stride, out_hw):
+    """The size x size strided views of the padded input, one per window position, in
+    row-major window order; each has the pooled output's shape."""
+    oh, ow = out_hw
+    return [((i, j), xp[:, i:i + stride * (oh - 1) + 1:stride,
+                       j:j + stride * (ow - 1) + 1:stride, :])
+            for i in range(size) for j in range(size)]
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2, 3))
+def max_pool(x: jax.Array, size: int = 3, stride: int = 2, padding: int = 1) -> jax.Array:
+    """Max pooling of x: (B, H, W, C) over size x size windows at `stride`, padded by
+    `padding` with -inf on each side (torch's MaxPool2d(size, stride, padding)); the values
+    are `nn.max_pool`'s.
+
+    The gradient goes, as in torch and in XLA's select-and-scatter, to the first maximum of
+    each window in row-major order (ties are common after a ReLU), summed where windows
+    overlap. Why not XLA's: its CPU backend expands select-and-scatter into a variadic
+    reduce-window that carries four int32 index maps of the padded input, plus a scatter;
+    measured in the Monodepth2 step at 64x192, batch 8 (jax 0.12.1, 2-core AMD EPYC, loaded
+    machine), that was ~5 % of the step's thunk time for three pools. Here the backward pass
+    is size^2 compares against the pooled output and interior-padded adds, which fuse.
+    """
+    return _max_pool_fwd(x, size, stride, padding)[0]
+
+
+def _max_pool_fwd(x, size, stride, padding):
+    pads = ((0, 0), (padding, padding), (padding, padding), (0, 0))
+    y = jax.lax.reduce_window(x, -jnp.inf, jax.lax.max, (1, size, size, 1),
+                              (1, stride, stride, 1), pads)
+    return y, (x, y)
+
+
+def _max_pool_bwd(size, stride, padding, residuals, g):
+    x, y = residuals
+    xp = jnp.pad(x, ((0, 0), (padding, padding), (padding, padding), (0, 0)),
+                 constant_values=-jnp.inf)
+    hp, wp = xp.shape[1:3]
+    oh, ow = y.shape[1:3]
+    taken = jnp.zeros(y.shape, bool)
+    firsts = []
+    for (i, j), tap in _pool_taps(xp, size, stride, (oh, ow)):
+        first = (tap == y) & ~taken
+        taken = taken | first
+        firsts.append(((i, j), first))
+    # g of the windows whose first maximum sits at tap (i, j), spread back onto the padded
+    # grid (rows i, i + stride, ..., columns j, j + stride, ...). Taps in reverse order: an
+    # input pixel then receives its windows' gradients in the windows' row-major order, as
+    # the scatter adds them, so the sums round alike.
+    zero = jnp.zeros((), g.dtype)
+    dxp = None
+    for (i, j), first in reversed(firsts):
+        spread = jax.lax.pad(
+            jnp.where(first, g, zero), zero,
+            ((0, 0, 0), (i, hp - i - stride * (oh - 1) - 1, stride - 1),
+             (j, wp - j - stride * (ow - 1) - 1, stride - 1), (0, 0, 0)))
+        dxp = spread if dxp is None else dxp + spread
+    return (dxp[:, padding:hp - padding, padding:wp - padding, :],)
+
+
+max_pool.defvjp(_max_pool_fwd, _max_pool_bwd)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2))

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 from jaxdepth import cost_volume as cv
 from jaxdepth import geometry
 from jaxdepth.models.depth_decoder import DepthDecoder
-from jaxdepth.models.layers import (AUGMENT_RNG, BatchNorm, resnet_kernel_init,
+from jaxdepth.models.layers import (AUGMENT_RNG, BatchNorm, max_pool, resnet_kernel_init,
                                     torch_default_bias_init, torch_default_kernel_init)
 from jaxdepth.models.monodepth2_net import DepthNet, PoseNet, encoder_channels
 from jaxdepth.models.outputs import ManyDepthOutputs
@@ -82,7 +82,7 @@ class MatchingEncoder(nn.Module):
     def _stem(self, x, train):
         x = (x - _INPUT_MEAN) / _INPUT_STD
         x0 = nn.relu(self.bn1(self.conv1(x), train))
-        x = nn.max_pool(x0, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+        x = max_pool(x0, 3, 2, 1)
         for blk in self.layer1:
             x = blk(x, train)
         return x0, x

@@ -18,7 +18,7 @@ from typing import ClassVar, Tuple
 import jax
 from flax import linen as nn
 
-from jaxdepth.models.layers import BatchNorm, conv, resnet_kernel_init
+from jaxdepth.models.layers import BatchNorm, conv, max_pool, resnet_kernel_init
 
 # Blocks per stage, and whether the stage uses bottleneck blocks (torchvision's table).
 RESNET_LAYOUTS = {
@@ -121,8 +121,8 @@ class ResnetEncoder(nn.Module):
         x = _bconv(x, 64, 7, 2, 3, "conv1")
         x = nn.relu(BatchNorm(name="bn1")(x, train))
         features = [x]
-        # reduce_window pads with the init value -inf, as torch's MaxPool2d(3, 2, padding=1).
-        x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+        # -inf padding, as torch's MaxPool2d(3, 2, padding=1); its gradient tap by tap.
+        x = max_pool(x, 3, 2, 1)
         for stage, (n_blocks, width) in enumerate(zip(blocks, _STAGE_WIDTHS)):
             for b in range(n_blocks):
                 strides = 2 if (b == 0 and stage > 0) else 1
