@@ -325,11 +325,19 @@ def test_restoring_head_pulls_a_saturated_decoder_back_and_the_flag_builds_it():
     vdn = methods.get(validate(replace(cfg, loss=dict(method="vdn"))))
     assert vdn.model.activation.func is restoring_sigmoid
     assert vdn.model.second_activation is not vdn.model.activation
+    # ManyDepth: the teacher's and the multi-frame network's heads
+    many = methods.get(validate(replace(cfg, loss=dict(method="manydepth"))))
+    assert many.model.activation.func is restoring_sigmoid and many.collapse_hint() == ""
+    assert methods.get(validate(replace(Config(), loss=dict(method="manydepth")))
+                       ).model.activation is nn.sigmoid
+    assert "--disp_restoring_bound=12" in methods.get(
+        validate(replace(Config(), loss=dict(method="manydepth")))).collapse_hint()
     for bad, msg in ((dict(model=dict(disp_restoring_bound=-1.0)), "--disp_restoring_bound=-1.0"),
                      (dict(model=dict(disp_restoring_bound=12.0, disp_restoring_strength=0.0)),
                       "a strength > 0"),
                      (dict(model=dict(disp_restoring_bound=12.0), loss=dict(method="planes")),
-                      "only for --method=monodepth2 / vdn / photometric_uncertainty, not planes")):
+                      "only for --method=monodepth2 / vdn / photometric_uncertainty / manydepth, "
+                      "not planes")):
         with pytest.raises(ConfigError, match=msg):
             validate(replace(Config(), **bad))
 

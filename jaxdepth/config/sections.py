@@ -31,6 +31,8 @@ POSE_FREE_METHODS = ("self_teaching",)
 # The methods whose disparity (location) heads are Monodepth2's sigmoid heads:
 # --disp_restoring_bound acts on them.
 SIGMOID_HEAD_METHODS = ("monodepth2", "vdn", "photometric_uncertainty")
+# --disp_restoring_bound: those and ManyDepth (its teacher's and multi-frame network's heads).
+RESTORING_HEAD_METHODS = SIGMOID_HEAD_METHODS + ("manydepth",)
 # The methods --init_depth starts at a chosen depth: the sigmoid heads (and the self-teaching
 # student's) through their bias, the discrete volume through its bins' logits
 # (`objectives.discrete.mean_logits`).
@@ -141,7 +143,8 @@ class ModelConfig:
         "at 0.5, i.e. about 2 min_depth; discrete: the bins' logits whose softmax has that "
         "mean disparity)")
     disp_restoring_bound: float = setting(
-        0.0, "monodepth2 / vdn / photometric_uncertainty: a disparity (location) head logit "
+        0.0, "monodepth2 / vdn / photometric_uncertainty / manydepth: a disparity (location) "
+        "head logit "
         "beyond +-this value gets a gradient back toward it (models.layers.restoring_sigmoid; "
         "the outputs stay the plain sigmoid's). "
         "Guards training from random weights against the state where the whole map sits at "
@@ -172,9 +175,9 @@ class ModelConfig:
             raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound} "
                               f"--disp_restoring_strength={self.disp_restoring_strength}: need "
                               "a bound >= 0 (0 = off) and a strength > 0")
-        if self.disp_restoring_bound and method not in SIGMOID_HEAD_METHODS:
+        if self.disp_restoring_bound and method not in RESTORING_HEAD_METHODS:
             raise ConfigError(f"--disp_restoring_bound={self.disp_restoring_bound}: only for "
-                              f"--method={' / '.join(SIGMOID_HEAD_METHODS)}, not {method}")
+                              f"--method={' / '.join(RESTORING_HEAD_METHODS)}, not {method}")
         if self.init_depth and method not in INIT_DEPTH_METHODS:
             raise ConfigError(f"--init_depth={self.init_depth}: only for "
                               f"--method={' / '.join(INIT_DEPTH_METHODS)}, not {method}")

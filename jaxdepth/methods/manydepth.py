@@ -26,6 +26,7 @@ import optax
 from jaxdepth import geometry
 from jaxdepth.config import Config
 from jaxdepth.methods.base import Method, make_optimizer, register
+from jaxdepth.methods.monodepth2 import disp_activation
 from jaxdepth.models.convert import load_variables
 from jaxdepth.models.manydepth_net import NEVER, ManyDepthNet
 from jaxdepth.models.pretrained import apply_imagenet_weights, graft
@@ -88,10 +89,16 @@ class ManyDepthMethod(Method):
             depth_range_percentile=mf.depth_range_percentile,
             min_depth_bin_init=mf.min_depth_bin_init, max_depth_bin_init=mf.max_depth_bin_init,
             static_camera_prob=mf.static_camera_prob, missing_frame_prob=mf.missing_frame_prob,
-            freeze_step=freeze)
+            freeze_step=freeze, activation=disp_activation(cfg))
 
     def build_objective(self, cfg: Config):
         return md_obj.make_objective(cfg)
+
+    def collapse_hint(self) -> str:
+        if self.cfg.model.disp_restoring_bound:
+            return ""
+        return ("From random weights, --disp_restoring_bound=12 keeps a gradient back from the "
+                "depth bounds in both networks' heads (README, \"Depth at a bound\").")
 
     def make_optimizer(self, cfg: Config, steps_per_epoch: int):
         """Adam with the step decay, then `freeze_after`; also rebinds the model so that its

@@ -19,7 +19,7 @@ restored with it, replicated like the BatchNorm statistics.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -138,16 +138,19 @@ class ManyDepthNet(nn.Module):
     freeze_step: int = NEVER
     frozen_eval: bool = False  # teacher and pose BatchNorm in eval mode (the frozen phase)
     seed: int = 0  # the lookup draws of a forward pass given no AUGMENT_RNG key
+    activation: Callable = nn.sigmoid  # both networks' disparity heads
 
     def setup(self):
-        self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales))
+        self.depth = DepthNet(num_layers=self.num_layers, scales=tuple(self.scales),
+                              activation=self.activation)
         self.pose = PoseNet(num_layers=self.pose_num_layers)
         self.multi_encoder = MatchingEncoder(num_layers=self.num_layers,
                                              num_depth_bins=self.num_depth_bins,
                                              border=self.matching_border,
                                              hypotheses_per_step=self.hypotheses_per_step)
         self.multi_decoder = DepthDecoder(num_ch_enc=encoder_channels(self.num_layers),
-                                          scales=tuple(self.scales))
+                                          scales=tuple(self.scales),
+                                          activation=self.activation)
         self.min_bin = self.variable("batch_stats", "min_depth_bin",
                                      lambda: jnp.asarray(self.min_depth_bin_init, jnp.float32))
         self.max_bin = self.variable("batch_stats", "max_depth_bin",
