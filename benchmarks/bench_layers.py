@@ -79,10 +79,21 @@ def _row(label, times, base):
     return row
 
 
+def xla_max_pool(x, size=3, stride=2, pad=1):
+    """`flax.linen.max_pool` with `layers.max_pool`'s signature (XLA's select-and-scatter
+    gradient)."""
+    from flax import linen as nn
+
+    return nn.max_pool(x, (size, size), strides=(stride, stride),
+                       padding=((pad, pad), (pad, pad)))
+
+
 def _conv_fns(kernel, stride, pad):
     import jax
     import jax.numpy as jnp
     from jax import lax
+
+    from jaxdepth.models.layers import conv_patches, patch_matmul_conv
 
     dn = ("NHWC", "HWIO", "NHWC")
 
@@ -90,24 +101,14 @@ def _conv_fns(kernel, stride, pad):
         return lax.conv_general_dilated(x, w, (stride, stride), ((pad, pad), (pad, pad)),
                                         dimension_numbers=dn)
 
-    def patches(x, oh, ow):
-        xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
-        return jnp.concatenate(
-            [xp[:, i:i + stride * (oh - 1) + 1:stride, j:j + stride * (ow - 1) + 1:stride, :]
-             for i in range(kernel) for j in range(kernel)], -1)
-
     def patch_conv(x, w):
-        b, h, wd, c = x.shape
-        oh = (h + 2 * pad - kernel) // stride + 1
-        ow = (wd + 2 * pad - kernel) // stride + 1
-        p = patches(x, oh, ow).reshape(b * oh * ow, -1)
-        return (p @ w.reshape(-1, w.shape[-1])).reshape(b, oh, ow, -1)
+        return patch_matmul_conv(x, w, (stride, stride), ((pad, pad), (pad, pad)))
 
     def wgrad_xla(x, w, dy):
         return jax.vjp(lambda k: xla_conv(x, k), w)[1](dy)[0]
 
     def wgrad_im2col(x, w, dy):
-        p = patches(x, dy.shape[1], dy.shape[2])
+        p = conv_patches(x, (kernel, kernel), (stride, stride), ((pad, pad), (pad, pad)))
         return lax.dot_general(p, dy, (((0, 1, 2), (0, 1, 2)), ((), ()))).reshape(w.shape)
 
     def full(conv):
@@ -130,20 +131,17 @@ def section_pool(shapes, reps):
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from flax import linen as nn
 
     from jaxdepth.models.layers import max_pool
-
-    def flax_pool(v):
-        return nn.max_pool(v, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
 
     rows, ok = [], True
     for shape in shapes:
         rng = np.random.default_rng(0)
         x = jnp.asarray(np.maximum(rng.standard_normal(shape), 0), jnp.float32)  # ReLU ties
-        g = jnp.asarray(rng.standard_normal(jax.eval_shape(flax_pool, x).shape), jnp.float32)
+        g = jnp.asarray(rng.standard_normal(jax.eval_shape(xla_max_pool, x).shape),
+                        jnp.float32)
         fns = {name: jax.jit(lambda v, g, f=f: jax.vjp(f, v)[1](g)[0])
-               for name, f in (("xla", flax_pool), ("tapwise", max_pool))}
+               for name, f in (("xla", xla_max_pool), ("tapwise", max_pool))}
         equal = bool(np.array_equal(fns["xla"](x, g), fns["tapwise"](x, g)))
         ok &= equal
         row = _row("x".join(map(str, shape)),
@@ -190,20 +188,14 @@ def section_convs(layers, reps, which):
 
 def section_step(height, width, batch, reps):
     import numpy as np
-    from flax import linen as nn
 
     import bench_train_step as bts
     import jaxdepth.models.resnet as resnet
 
     tapwise = resnet.max_pool
-
-    def flax_pool(x, size, stride, pad):
-        return nn.max_pool(x, (size, size), strides=(stride, stride),
-                           padding=((pad, pad), (pad, pad)))
-
     calls = {}
     try:
-        for name, pool in (("xla", flax_pool), ("tapwise", tapwise)):
+        for name, pool in (("xla", xla_max_pool), ("tapwise", tapwise)):
             resnet.max_pool = pool
             calls[name] = bts.compiled_step_call(
                 bts.make_config("monodepth2", batch, height, width))[0]

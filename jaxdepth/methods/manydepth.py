@@ -26,7 +26,7 @@ import optax
 from jaxdepth import geometry
 from jaxdepth.config import Config
 from jaxdepth.methods.base import Method, make_optimizer, register
-from jaxdepth.methods.monodepth2 import disp_activation
+from jaxdepth.methods.monodepth2 import disp_activation, restoring_hint
 from jaxdepth.models.convert import load_variables
 from jaxdepth.models.manydepth_net import NEVER, ManyDepthNet
 from jaxdepth.models.pretrained import apply_imagenet_weights, graft
@@ -97,8 +97,7 @@ class ManyDepthMethod(Method):
     def collapse_hint(self) -> str:
         if self.cfg.model.disp_restoring_bound:
             return ""
-        return ("From random weights, --disp_restoring_bound=12 keeps a gradient back from the "
-                "depth bounds in both networks' heads (README, \"Depth at a bound\").")
+        return restoring_hint("both networks' heads")
 
     def make_optimizer(self, cfg: Config, steps_per_epoch: int):
         """Adam with the step decay, then `freeze_after`; also rebinds the model so that its

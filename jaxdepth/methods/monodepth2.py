@@ -38,6 +38,13 @@ def disp_activation(cfg: Config):
                              strength=m.disp_restoring_strength)
 
 
+def restoring_hint(heads: str = "") -> str:
+    """The collapse warning's pointer to --disp_restoring_bound (`heads`: whose heads, for a
+    method with more than one network)."""
+    return ("From random weights, --disp_restoring_bound=12 keeps a gradient back from the "
+            f"depth bounds{' in ' + heads if heads else ''} (README, \"Depth at a bound\").")
+
+
 def weights_folder_config(info: dict) -> Config:
     """The Config of a Monodepth2 weights folder (`models.pretrained.load_monodepth2_folder`'s
     dict): its network at the training size stored with it, Monodepth2's depth range
@@ -70,8 +77,7 @@ class Monodepth2Method(Method):
         if (self.cfg.loss.method not in ("monodepth2", "photometric_uncertainty")
                 or self.cfg.model.disp_restoring_bound):
             return ""
-        return ("From random weights, --disp_restoring_bound=12 keeps a gradient back from the "
-                "depth bounds (README, \"Depth at a bound\").")
+        return restoring_hint()
 
     def load_pretrained(self, state, cfg: Config, teacher=None):
         """Replaces both encoders' parameters with ImageNet weights from --weights_init."""

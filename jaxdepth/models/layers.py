@@ -73,15 +73,29 @@ def small_input_conv(inputs, kernel, window_strides, padding, lhs_dilation=None,
             inputs, kernel, window_strides, padding, lhs_dilation=lhs_dilation,
             rhs_dilation=rhs_dilation, dimension_numbers=dimension_numbers,
             feature_group_count=feature_group_count, precision=precision)
+    return patch_matmul_conv(inputs, kernel, window_strides, padding, precision)
+
+
+def conv_patches(inputs, kernel_hw, window_strides, padding):
+    """(B, H', W', kh * kw * Cin): the kh * kw strided taps of the padded NHWC input,
+    concatenated in the (i, j, c) order of an HWIO kernel's first three axes.
+    `padding`: ((top, bottom), (left, right))."""
+    kh, kw = kernel_hw
     (pt, pb), (pl, pr) = padding
     x = jnp.pad(inputs, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
-    b, h, w, cin = x.shape
+    h, w = x.shape[1:3]
     sh, sw = window_strides
     oh, ow = (h - kh) // sh + 1, (w - kw) // sw + 1
-    taps = [x[:, i:i + sh * (oh - 1) + 1:sh, j:j + sw * (ow - 1) + 1:sw, :]
-            for i in range(kh) for j in range(kw)]   # (i, j, c) order = kernel's HWI order
-    patches = jnp.concatenate(taps, axis=-1).reshape(b * oh * ow, kh * kw * cin)
-    y = jnp.dot(patches, kernel.reshape(kh * kw * cin, -1), precision=precision)
+    return jnp.concatenate([x[:, i:i + sh * (oh - 1) + 1:sh, j:j + sw * (ow - 1) + 1:sw, :]
+                            for i in range(kh) for j in range(kw)], axis=-1)
+
+
+def patch_matmul_conv(inputs, kernel, window_strides, padding, precision=None):
+    """NHWC / HWIO convolution as one matmul: `conv_patches` as a
+    (B * H' * W', kh * kw * Cin) matrix times the kernel reshaped to (kh * kw * Cin, Cout)."""
+    patches = conv_patches(inputs, kernel.shape[:2], window_strides, padding)
+    b, oh, ow, k = patches.shape
+    y = jnp.dot(patches.reshape(b * oh * ow, k), kernel.reshape(k, -1), precision=precision)
     return y.reshape(b, oh, ow, -1)
 
 
