@@ -51,6 +51,25 @@ def test_lr_boundary_is_exact_epoch_count():
     assert C.lr_boundaries(cfg.optim, 10) == {150: 0.1}
 
 
+def test_lr_warmup_ramps_linearly_then_keeps_the_step_decay():
+    cfg = replace(Config(), optim=dict(learning_rate=5e-4, lr_warmup_epochs=2, num_epochs=20,
+                                       scheduler_step_size=15))
+    opt, schedule = methods.make_optimizer(cfg, steps_per_epoch=10)
+    # update k of the 20 warm-up updates runs at (k + 1) / 20 of the rate
+    for k in (0, 4, 18):
+        assert float(schedule(k)) == pytest.approx(5e-4 * (k + 1) / 20)
+    assert float(schedule(19)) == pytest.approx(5e-4)
+    assert float(schedule(149)) == pytest.approx(5e-4)
+    assert float(schedule(150)) == pytest.approx(5e-5)
+    # Adam's first update is -lr * g / (|g| + eps) per weight: the ramp scales it by 1 / 20
+    params = {"w": jnp.array([2.0, -3.0])}
+    g = np.array([0.5, -4.0], np.float32)
+    updates, _ = opt.update({"w": jnp.asarray(g)}, opt.init(params), params)
+    np.testing.assert_allclose(updates["w"], -5e-4 / 20 * g / (np.abs(g) + 1e-8), rtol=1e-5)
+    with pytest.raises(ConfigError, match="--lr_warmup_epochs=20"):
+        C.validate(replace(cfg, optim=dict(lr_warmup_epochs=20)))
+
+
 def _random_resnet_variables(seed=0):
     enc = ResnetEncoder(num_layers=18)
     shapes = jax.eval_shape(lambda: enc.init(jax.random.key(0), jnp.zeros((1, 64, 64, 3)),

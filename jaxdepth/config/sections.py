@@ -243,6 +243,11 @@ class OptimConfig:
     scheduler_step_size: int = setting(
         15, "epochs before the learning rate is multiplied by --lr_decay")
     lr_decay: float = setting(0.1, "learning-rate decay factor")
+    lr_warmup_epochs: int = setting(
+        0, "epochs over which the learning rate rises linearly to --learning_rate (update k "
+        "of W at (k + 1) / W of it; 0 = none, as Monodepth2). Not in the reference: Adam's "
+        "first updates are --learning_rate per weight whatever the gradient, and a run whose "
+        "depth must change scale early (the velocity term's snap) takes them at a lower rate")
     max_steps: int = setting(0, "stop after this many steps (0 = full schedule)")
 
     def validate(self, cfg: Config) -> None:
@@ -250,6 +255,9 @@ class OptimConfig:
             raise ConfigError(f"--batch_size={self.batch_size}: must be positive")
         if self.learning_rate <= 0:
             raise ConfigError(f"--learning_rate={self.learning_rate}: must be positive")
+        if not 0 <= self.lr_warmup_epochs < self.num_epochs:
+            raise ConfigError(f"--lr_warmup_epochs={self.lr_warmup_epochs}: must be at least 0 "
+                              f"and below --num_epochs={self.num_epochs}")
 
     def validate_processes(self, cfg: Config) -> None:
         """The global batch splits evenly over the processes."""

@@ -37,9 +37,17 @@ def register(name: str):
 
 def make_optimizer(cfg: Config, steps_per_epoch: int):
     """(optax optimiser, learning-rate schedule): Adam with Monodepth2's step decay (see
-    `config.lr_boundaries`)."""
-    schedule = optax.piecewise_constant_schedule(
+    `config.lr_boundaries`), after a linear warm-up of `--lr_warmup_epochs` if set."""
+    decayed = optax.piecewise_constant_schedule(
         cfg.optim.learning_rate, lr_boundaries(cfg.optim, steps_per_epoch))
+    warmup_steps = cfg.optim.lr_warmup_epochs * steps_per_epoch
+    if warmup_steps <= 0:
+        return optax.adam(decayed), decayed
+
+    def schedule(count):
+        ramp = jnp.minimum(1.0, (count + 1) / warmup_steps)
+        return decayed(count) * ramp
+
     return optax.adam(schedule), schedule
 
 
