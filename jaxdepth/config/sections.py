@@ -245,9 +245,10 @@ class OptimConfig:
     lr_decay: float = setting(0.1, "learning-rate decay factor")
     lr_warmup_epochs: int = setting(
         0, "epochs over which the learning rate rises linearly to --learning_rate (update k "
-        "of W at (k + 1) / W of it; 0 = none, as Monodepth2). Not in the reference: Adam's "
-        "first updates are --learning_rate per weight whatever the gradient, and a run whose "
-        "depth must change scale early (the velocity term's snap) takes them at a lower rate")
+        "of the N = this * steps per epoch runs at (k + 1) / N of it; 0 = none, as "
+        "Monodepth2). Not in the reference: Adam's first updates are --learning_rate per "
+        "weight whatever the gradient's size, and a warm-up takes them, and an early change "
+        "of scale (the velocity term's snap), at a lower rate")
     max_steps: int = setting(0, "stop after this many steps (0 = full schedule)")
 
     def validate(self, cfg: Config) -> None:
