@@ -246,9 +246,9 @@ class OptimConfig:
     lr_warmup_epochs: int = setting(
         0, "epochs over which the learning rate rises linearly to --learning_rate (update k "
         "of the N = this * steps per epoch runs at (k + 1) / N of it; 0 = none, as "
-        "Monodepth2). Not in the reference: Adam's first updates are --learning_rate per "
-        "weight whatever the gradient's size, and a warm-up takes them, and an early change "
-        "of scale (the velocity term's snap), at a lower rate")
+        "Monodepth2). Not in the reference: Adam's first updates move each weight by about "
+        "--learning_rate whatever the gradient's size; a warm-up makes them, and an early "
+        "change of scale (the velocity term's snap), at a lower rate")
     max_steps: int = setting(0, "stop after this many steps (0 = full schedule)")
 
     def validate(self, cfg: Config) -> None:

@@ -97,7 +97,7 @@ class Method:
 
     # -- shared behaviour, overridden where a method differs
     def make_optimizer(self, cfg: Config, steps_per_epoch: int):
-        """(optax optimiser, learning-rate schedule); Adam with the step decay by default."""
+        """(optax optimiser, learning-rate schedule); by default the module's `make_optimizer`."""
         return make_optimizer(cfg, steps_per_epoch)
 
     def train_phases(self, steps_per_epoch: int):
