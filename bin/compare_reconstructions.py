@@ -23,10 +23,10 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
     flags.quiet_library_logs()
-    from jaxdepth.evaluation import commands
+    from jaxdepth.evaluation import recon_commands
 
     # bad input (a missing or foreign JSON, scenes that differ): one line, exit 2
-    commands.compare_reconstructions(flags.from_flags(CompareReconstructionsFlags))
+    recon_commands.compare_reconstructions(flags.from_flags(CompareReconstructionsFlags))
 
 
 if __name__ == "__main__":

@@ -23,10 +23,10 @@ def main(argv):
     flags.quiet_library_logs()
     opts = flags.from_flags(ReconstructFlags)
     # jax and orbax after parsing: --help stays quick and lists this tool's flags only
-    from jaxdepth.evaluation import commands
+    from jaxdepth.evaluation import recon_commands
 
     # bad input (ConfigError, DataError, OSError, ValueError): one line, exit 2, via cli.run
-    commands.reconstruct(opts)
+    recon_commands.reconstruct(opts)
 
 
 if __name__ == "__main__":

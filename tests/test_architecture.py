@@ -4,8 +4,8 @@ module's imports from its source (no import is executed) and check the rules.
 - imports only run down the layers: evaluation -> training -> methods -> config ->
   objectives -> models -> data -> recon -> core (a layer may import itself and below);
 - no import cycles between jaxdepth modules;
-- no imports inside functions (the one exception: `torch`, an optional dependency read only
-  when a PyTorch file is converted);
+- no imports inside functions (the exceptions: `torch`, an optional dependency read only
+  when a PyTorch file is converted, and `trimesh` where a synthetic room's mesh is built);
 - jaxdepth.data never imports jax.
 """
 from __future__ import annotations
@@ -23,7 +23,10 @@ LAYERS = ("core", "recon", "data", "models", "objectives", "config", "methods", 
           "evaluation")
 RANK = {name: i for i, name in enumerate(LAYERS)}
 ENTRY = {"jaxdepth.cli": len(LAYERS)}   # the bin/ scripts' runner sits above everything
-DEFERRED_OK = {"torch"}
+# torch: optional, read only when a PyTorch file is converted; trimesh (~1 s with scipy.spatial
+# and networkx): read by data.synthetic.indoor only when it builds a room's mesh, so that the
+# training and evaluation command lines, which import that module, start without it
+DEFERRED_OK = {"torch": None, "trimesh": {"jaxdepth.data.synthetic.indoor"}}   # None: anywhere
 
 
 def _module_name(path: str) -> str:
@@ -109,10 +112,15 @@ def test_imports_run_down_the_layers(module):
     assert not upward, f"{module} imports a higher layer: {upward}"
 
 
+def _deferred_ok(name: str, module: str) -> bool:
+    top = name.split(".")[0]
+    return top in DEFERRED_OK and (DEFERRED_OK[top] is None or module in DEFERRED_OK[top])
+
+
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_no_imports_inside_functions(module):
     inside = [f"line {line}: {name}" for name, line, fn in _imports(MODULES[module])
-              if fn and name.split(".")[0] not in DEFERRED_OK]
+              if fn and not _deferred_ok(name, module)]
     assert not inside, f"{module} imports inside a function: {inside}"
 
 

@@ -124,3 +124,12 @@ def test_bench_layers_formulations_agree_with_xla():
         rows, ok = bench_layers.section_convs(layers, reps=1, which=which)
         assert ok and len(rows) == len(layers), rows
         assert all(r["max_rel_err"] < 1e-4 for r in rows)
+
+
+def test_bench_startup_times_a_fresh_import_and_names_what_it_loads():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import bench_startup
+
+    (row,) = bench_startup.measure(["jaxdepth.evaluation.commands"], reps=1)
+    assert row["module"] == "jaxdepth.evaluation.commands" and row["this_median_s"] > 0
+    assert "flax" in row["this_heavy"] and "trimesh" not in row["this_heavy"]

@@ -57,6 +57,18 @@ def test_flagfile_values_and_overrides():
     assert res.stdout.split() == ["4", "192", "640", "eigen_zhou", "20", "15", "(0,", "-1,", "1)"]
 
 
+def test_training_and_evaluation_commands_start_without_the_mesh_libraries():
+    # trimesh and scipy.stats (~1.3 s of a command's start) are for the mesh commands only
+    code = ("import sys; heavy = ('trimesh', 'scipy.stats'); "
+            "from jaxdepth.evaluation import commands; "
+            "print([m for m in heavy if m in sys.modules]); "
+            "from jaxdepth.evaluation import recon_commands; "
+            "print([m for m in heavy if m in sys.modules])")
+    res = run(["-c", code])
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.split("\n")[:2] == ["[]", "['trimesh', 'scipy.stats']"], res.stdout
+
+
 def test_killed_run_resumes_then_evaluate_and_infer(data_root, tmp_path):
     run_dir = tmp_path / "run"
     proc = subprocess.Popen([PY] + tiny_flags(data_root, run_dir, 200), cwd=REPO,

@@ -1,7 +1,9 @@
 """The command lines: each bin/ script that runs a model parses its flags (`jaxdepth.config`)
 and calls one function here, which checks the output paths before the long work, runs it,
 prints what a user reads and writes the files. (Imported by the scripts after parsing, so
-that `--help` stays quick and lists the script's own flags, not orbax's.)"""
+that `--help` stays quick and lists the script's own flags, not orbax's.) The two mesh
+commands are in `recon_commands`: trimesh, scipy.stats and the reconstruction module are
+imported by them only, not by every training or evaluation command line."""
 from __future__ import annotations
 
 import json
@@ -9,12 +11,11 @@ import os
 from typing import Sequence
 
 from jaxdepth.config import Config, ConfigError, require_writable
-from jaxdepth.config.evaluation import (CompareReconstructionsFlags, EvaluateFlags,
-                                        EvaluatePoseFlags, InferFlags, PlaneSweepFlags,
-                                        ProbePosteriorFlags, ReconstructFlags)
+from jaxdepth.config.evaluation import (EvaluateFlags, EvaluatePoseFlags, InferFlags,
+                                        PlaneSweepFlags, ProbePosteriorFlags)
 from jaxdepth.data.io import atomic_open
 from jaxdepth.data.splits import EIGEN_TO_BENCHMARK_IDS, shipped_split_file, splits_dir
-from jaxdepth.evaluation import compare_reconstruct, multiframe as mfe
+from jaxdepth.evaluation import multiframe as mfe
 from jaxdepth.evaluation.depth import (DepthEvaluation, benchmark_predictions,
                                        evaluate_after_training, evaluate_checkpoint,
                                        ground_truth)
@@ -22,7 +23,6 @@ from jaxdepth.evaluation.infer import infer as infer_images, list_images
 from jaxdepth.evaluation.pose import evaluate_pose_checkpoint
 from jaxdepth.evaluation.posterior import format_probe, probe_checkpoint
 from jaxdepth.evaluation.protocol import evaluate_predictions, format_table
-from jaxdepth.evaluation.reconstruct import reconstruct_scene
 from jaxdepth.training import loop
 
 
@@ -115,27 +115,6 @@ def infer(opts: InferFlags, inputs: Sequence[str]) -> None:
     written = infer_images(paths, opts.checkpoint, out or ".",
                            point_estimate=opts.point_estimate)
     print(f"wrote {len(written)} files to {out or '.'}")
-
-
-def reconstruct(opts: ReconstructFlags) -> None:
-    """bin/reconstruct.py: the meshes, the precision / recall table and its files."""
-    keep = opts.keep_percents
-    require_writable("output_dir", opts.output_dir, is_dir=True)   # before the long work
-    res = reconstruct_scene(
-        opts.checkpoint, opts.scene, opts.output_dir, voxel_size=opts.voxel_size,
-        truncation=opts.truncation, frame_stride=opts.frame_stride, keep_percents=keep,
-        scaling=opts.scaling, eps=opts.eps, max_fuse_depth=opts.max_fuse_depth,
-        batch_size=opts.batch_size, progress=opts.progress, point_estimate=opts.point_estimate)
-    print(res["table"])
-    print(f"wrote {len(res['files'])} files to {res['output_dir']}")
-
-
-def compare_reconstructions(opts: CompareReconstructionsFlags) -> None:
-    """bin/compare_reconstructions.py: the models' table, per-pixel check and curves."""
-    require_writable("output_dir", opts.output_dir, is_dir=True)
-    res = compare_reconstruct.compare(opts.inputs, opts.output_dir, opts.keep)
-    print(res["markdown"])
-    print(f"wrote {', '.join(res['files'])}")
 
 
 def probe_posterior(opts: ProbePosteriorFlags) -> None:

@@ -78,11 +78,11 @@ from __future__ import annotations
 
 import os
 import time as _time
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import tqdm
-import trimesh
 
 from jaxdepth.data.synthetic import ambiguous
 from jaxdepth.data.synthetic import kitti_files as kf
@@ -91,6 +91,9 @@ from jaxdepth.data.synthetic import textures as tx
 from jaxdepth.data.synthetic import walls as wl
 from jaxdepth.data.scannet import select_sources
 from jaxdepth.data.synthetic.street import _Looks
+
+if TYPE_CHECKING:
+    import trimesh
 
 FOCAL = 0.9                    # fx = fy = FOCAL * width (ScanNet's colour camera: ~58 deg hfov)
 SLAB = 0.1                     # thickness of the floor / wall / ceiling slabs (m)
@@ -334,6 +337,10 @@ def camera_trajectory(rng, size, furniture, num_frames: int) -> np.ndarray:
 def room_surface(size, furniture, max_edge: float = MESH_EDGE) -> trimesh.Trimesh:
     """The analytic surface: the room interior box and every furniture box, triangulated
     with edges <= max_edge (uniform vertex density, which recall, a vertex count, needs)."""
+    # trimesh (with scipy.spatial and networkx, ~1 s) only when a room's mesh is built: the
+    # training and evaluation commands import this module but write no mesh
+    import trimesh
+
     parts = [trimesh.creation.box(bounds=np.array([[0, 0, 0], size]))]
     parts += [trimesh.creation.box(bounds=np.stack([lo, hi])) for lo, hi in furniture]
     mesh = trimesh.util.concatenate(parts)
