@@ -53,6 +53,25 @@ def test_map_at_a_bound_is_collapsed():
     assert "minimum depth" in collapse.collapse_reason(stats)
 
 
+def test_watch_warns_once_says_when_the_depth_comes_back_and_warns_again_after():
+    """A run that collapses, stays there, leaves it (as seed 1 of the README's 504-step
+    Monodepth2 with the learning-rate warm-up did, steps 60-80) and collapses again."""
+    alive = _stats(np.linspace(0.2, 0.8, 2 * 16 * 24).reshape(2, 16, 24))
+    near = _stats(np.ones((2, 16, 24)))
+    assert collapse.collapse_reason(alive) is None
+    watch = collapse.CollapseWatch(hint="HINT")
+    said = [watch.update(step, stats) for step, stats in
+            [(10, alive), (20, near), (30, near), (40, alive), (50, alive), (60, near), (70, {})]]
+    assert said[0] is None and said[2] is None and said[4] is None and said[6] is None
+    assert said[1] == collapse.collapse_warning(20, collapse.collapse_reason(near), "HINT")
+    assert said[1].startswith("WARNING: depth collapse at step 20: 100% of pixels at the "
+                              "minimum depth") and said[1].endswith(" HINT")
+    assert said[3].startswith("step 40: the depth left the collapse warned about at step 20")
+    assert f"{alive['disp_log_std']:.2g}" in said[3] and "0% / 0%" in said[3]
+    assert said[5].startswith("WARNING: depth collapse at step 60")
+    assert watch.collapsed   # stats without the statistics (70) change nothing
+
+
 def test_healthy_map_statistics_match_numpy():
     rng = np.random.default_rng(0)
     # A road scene: depth grows towards the horizon, noise on top, the top 25 % rows sky

@@ -91,8 +91,45 @@ def collapse_warning(step: int, reason: str, hint: str = "") -> str:
     """The one line the training loop prints when `collapse_reason` first fires; `hint`: the
     method's own sentence (`Method.collapse_hint`)."""
     return (f"WARNING: depth collapse at step {step}: {reason}. The network predicts one "
-            "depth everywhere and the photometric loss cannot train it further. Likely causes: "
+            "depth everywhere, where the photometric loss has almost no gradient to train it: "
+            "most such runs stay there (the log says so if this one leaves it). Likely causes: "
             "a too high --learning_rate, training from scratch (no --weights_init: ImageNet "
             "weights avoid it), or the automask from the first step "
             "(--automask_warmup_epochs=N trains the first N epochs without it). The disparity "
             "pictures in tensorboard show it." + (f" {hint}" if hint else ""))
+
+
+def recovery_note(step: int, since: int, stats: dict) -> str:
+    """The line printed when a run warned about by `collapse_warning` (at step `since`) has a
+    prediction that looks alive again at `step`."""
+    return (f"step {step}: the depth left the collapse warned about at step {since} "
+            f"(per-image std of log-disparity {float(stats['disp_log_std']):.2g}, pixels at the "
+            f"far / near bound {float(stats['disp_at_min']):.0%} / "
+            f"{float(stats['disp_at_max']):.0%}); training goes on from there")
+
+
+class CollapseWatch:
+    """Host-side state of the collapse verdict over a run: `update(step, stats)` -> the line to
+    print, or None. The first collapse gives `collapse_warning`; a prediction that looks alive
+    again gives `recovery_note`; a later collapse warns again. A verdict that does not change
+    prints nothing, so a run that stays collapsed warns once."""
+
+    def __init__(self, hint: str = ""):
+        self.hint = hint
+        self.since: Optional[int] = None   # step of the warning while collapsed, else None
+
+    @property
+    def collapsed(self) -> bool:
+        return self.since is not None
+
+    def update(self, step: int, stats: dict) -> Optional[str]:
+        if not all(k in stats for k in STAT_NAMES):
+            return None
+        reason = collapse_reason(stats)
+        if reason is not None and self.since is None:
+            self.since = step
+            return collapse_warning(step, reason, self.hint)
+        if reason is None and self.since is not None:
+            since, self.since = self.since, None
+            return recovery_note(step, since, stats)
+        return None

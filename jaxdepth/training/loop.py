@@ -412,7 +412,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
     # images/s counts steps that ran a compiled step: a step that compiled (the first of each
     # phase in this process) restarts the clock instead.
     last_metrics, t_last, n_last = {}, time.time(), 0
-    compiled, collapsed = set(), False
+    compiled, watch = set(), collapse.CollapseWatch(method.collapse_hint())
     # Single process: once the first step has run, the later phases' steps compile in a
     # thread while this phase trains (several processes compile each at its switch, together).
     ahead, ahead_from = {}, 0
@@ -453,7 +453,8 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                         ahead = compile_ahead(phase_fns, later,
                                               abstract_args((state, device_batch, key)))
                         ahead_from = step
-                    bar.set_description_str("train" + (" [depth collapsed]" if collapsed else ""))
+                    bar.set_description_str("train" + (" [depth collapsed]" if watch.collapsed
+                                                       else ""))
                     if is_main:
                         _say(bar, f"step {step}: compiled and ran in "
                                   f"{time.time() - t_compile:.1f} s ({labels[phase]})")
@@ -470,15 +471,14 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                     bar.set_postfix(loss=f"{float(metrics['loss']):.4f}",
                                     img_s="-" if ips is None else f"{ips:.1f}")
                     t_last, n_last = time.time(), 0
-                    reason = None if collapsed else collapse.collapse_reason(metrics)
-                    if reason is not None:  # said once per run
-                        collapsed = True
-                        bar.set_description_str("train [depth collapsed]")
+                    # a collapse is said once, and so is a recovery from it
+                    said = watch.update(step, metrics)
+                    if said is not None:
+                        bar.set_description_str("train" + (" [depth collapsed]" if watch.collapsed
+                                                           else ""))
                         if is_main:
-                            warning = collapse.collapse_warning(step, reason,
-                                                                method.collapse_hint())
-                            _say(bar, warning)
-                            logger.text(step, "warnings/collapse", warning)
+                            _say(bar, said)
+                            logger.text(step, "warnings/collapse", said)
                 bar.update(1)
                 if cfg.run.image_every and step % cfg.run.image_every == 0 and is_main:
                     logger.images(step, method.visualize(
