@@ -12,8 +12,10 @@ extra forward pass, no extra transfer: they arrive with the other metrics):
 * ``disp_log_std``: the per-image standard deviation of log(disparity), averaged over the
   batch; it is scale-free (a relative spread) and 0 for a constant map.
 
-`collapse_reason` turns them into a verdict on the host. Detection only: the statistics are
-computed on ``stop_gradient`` values and are not part of the loss.
+`collapse_reason` turns them into a verdict on the host, and `CollapseWatch` into the
+lines the training log prints: a warning when a run collapses, a note if it leaves that.
+Detection only: the statistics are computed on ``stop_gradient`` values and are not part of
+the loss.
 """
 from __future__ import annotations
 
@@ -88,8 +90,9 @@ def collapse_reason(stats: dict) -> Optional[str]:
 
 
 def collapse_warning(step: int, reason: str, hint: str = "") -> str:
-    """The one line the training loop prints when `collapse_reason` first fires; `hint`: the
-    method's own sentence (`Method.collapse_hint`)."""
+    """The one line the training loop prints when `collapse_reason` fires (first, or again
+    after a `recovery_note`; `CollapseWatch`); `hint`: the method's own sentence
+    (`Method.collapse_hint`)."""
     return (f"WARNING: depth collapse at step {step}: {reason}. The network predicts one "
             "depth everywhere, where the photometric loss has almost no gradient to train it: "
             "most such runs stay there (the log says so if this one leaves it). Likely causes: "
