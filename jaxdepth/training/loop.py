@@ -192,6 +192,11 @@ def use_compilation_cache(run_cfg) -> str:
     return path
 
 
+def _bar_label(watch: collapse.CollapseWatch) -> str:
+    """The progress bar's name: "train", marked while the depth is collapsed."""
+    return "train [depth collapsed]" if watch.collapsed else "train"
+
+
 def _progress(total, initial, enabled):
     return tqdm(total=total, initial=initial, disable=not enabled, dynamic_ncols=True,
                 desc="train", unit="step")
@@ -453,8 +458,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                         ahead = compile_ahead(phase_fns, later,
                                               abstract_args((state, device_batch, key)))
                         ahead_from = step
-                    bar.set_description_str("train" + (" [depth collapsed]" if watch.collapsed
-                                                       else ""))
+                    bar.set_description_str(_bar_label(watch))
                     if is_main:
                         _say(bar, f"step {step}: compiled and ran in "
                                   f"{time.time() - t_compile:.1f} s ({labels[phase]})")
@@ -474,8 +478,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                     # a collapse is said once, and so is a recovery from it
                     said = watch.update(step, metrics)
                     if said is not None:
-                        bar.set_description_str("train" + (" [depth collapsed]" if watch.collapsed
-                                                           else ""))
+                        bar.set_description_str(_bar_label(watch))
                         if is_main:
                             _say(bar, said)
                             logger.text(step, "warnings/collapse", said)
