@@ -151,6 +151,70 @@ def test_gradients_are_finite_and_the_prior_learns_only_through_the_kl(objective
     assert all(float(jnp.abs(g).max()) > 0.0 for g in g0.disps + g0.scales)
 
 
+def test_kl_warmup_scales_the_kl_weight_by_the_epochs_done(objective_case):
+    """--kl_warmup_epochs=N: the loss at progress p is the constant-weight loss at weight
+    kl_weight * min(1, p / N). The loss is linear in the weight, so the full-weight loss is
+    the fixture's loss at 0.3 plus (w - 0.3) * its KL."""
+    batch, outputs, res, _, _, _ = objective_case
+    (loss_03, aux_03), _ = res[(0.3, 0.01)]
+    ramp = jax.jit(lambda p: vdn.vdn_loss(
+        outputs, batch, jax.random.key(3), frame_ids=FRAMES, scales=SCALES,
+        prior=vdn.VAMP_PRIOR, min_depth=MIN_D, max_depth=MAX_D, identity_noise=0.0,
+        num_samples=S, kl_weight=1.2, disparity_smoothness=0.01, kl_warmup_epochs=4,
+        progress=p))
+    loss, aux = ramp(1.0)                     # a quarter of the way: 1.2 / 4 = 0.3
+    np.testing.assert_allclose(float(aux["kl_weight"]), 0.3, rtol=1e-6)
+    np.testing.assert_allclose(float(loss), float(loss_03), rtol=1e-6)
+    full = float(loss_03) + 0.9 * float(aux_03["kl"])
+    for p in (4.0, 9.5):                      # ramp done: the constant weight
+        loss, aux = ramp(p)
+        assert float(aux["kl_weight"]) == pytest.approx(1.2, rel=1e-6)
+        np.testing.assert_allclose(float(loss), full, rtol=1e-5)
+
+
+def test_train_step_passes_the_progress_and_the_config_checks_the_flag():
+    """make_train_step gives a `needs_progress` objective (step + 1) / steps_per_epoch
+    (traced: one compiled step); the VDN objective asks for it only with the flag."""
+    import flax.linen as nn
+    import optax
+
+    from jaxdepth import config
+    from jaxdepth.training import step as step_lib
+
+    class One(nn.Module):
+        @nn.compact
+        def __call__(self, batch, train=False):
+            return self.param("w", nn.initializers.ones, ())
+
+    def objective(w, batch, key, progress=None):
+        return w ** 2, {"progress": progress}
+
+    objective.needs_progress = True
+    model, opt = One(), optax.sgd(0.0)
+    params = model.init(jax.random.key(0), None)["params"]
+    state = {"params": params, "batch_stats": {}, "opt_state": opt.init(params),
+             "step": jnp.int32(0)}
+    fn = step_lib.make_train_step(model, objective, opt, steps_per_epoch=4)
+    seen = []
+    for _ in range(6):
+        state, met = fn(state, None, jax.random.key(1))
+        seen.append(float(met["progress"]))
+    np.testing.assert_allclose(seen, np.arange(1, 7) / 4.0, rtol=1e-7)
+    assert fn._cache_size() == 1
+    with pytest.raises(ValueError, match="steps_per_epoch"):
+        step_lib.make_train_step(model, objective, opt)
+
+    base = config.replace(config.Config(), loss=dict(method="vdn"))
+    assert not vdn.make_objective(base).needs_progress
+    ramped = config.validate(config.replace(base, vdn=dict(kl_warmup_epochs=3)))
+    assert vdn.make_objective(ramped).needs_progress
+    for cfg, message in ((config.replace(base, vdn=dict(kl_warmup_epochs=-1)), "must be >= 0"),
+                         (config.replace(config.Config(), vdn=dict(kl_warmup_epochs=2)),
+                          "only for --method=vdn")):
+        with pytest.raises(config.ConfigError, match=re.escape(message)):
+            config.validate(cfg)
+
+
 def _gathers(num_samples, sample_batch):
     batch, outputs = _problem()
     loss = lambda o: _vdn(o, batch, jax.random.key(0), 0.1, 1e-3, num_samples,  # noqa: E731

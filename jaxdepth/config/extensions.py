@@ -31,6 +31,10 @@ class VDNConfig:
     kl_weight: float = setting(
         1e-2, "VDN: weight of the KL term; KL and photometric term are both means over "
         "pixels, so 1 is the exact ELBO of the likelihood exp(-sum of errors)")
+    kl_warmup_epochs: int = setting(
+        0, "VDN: ramps the KL weight linearly from 0 to --kl_weight over the first N epochs "
+        "(update k of the N * steps_per_epoch at (k + 1) / (N * steps_per_epoch) of it); 0 = "
+        "the paper's constant weight. Not in the paper")
     sample_batch: int = setting(
         1, "VDN: posterior samples per rematerialised lax.map chunk (0 = one vmap "
         "over all samples: about 2x the memory, and slower on CPU: 2.83 against 2.59 s a "
@@ -73,6 +77,11 @@ class VDNConfig:
                               f"(--method={cfg.loss.method} has no disparity posterior)")
         if self.kl_weight < 0:
             raise ConfigError(f"--kl_weight={self.kl_weight}: must be >= 0")
+        if self.kl_warmup_epochs < 0:
+            raise ConfigError(f"--kl_warmup_epochs={self.kl_warmup_epochs}: must be >= 0")
+        if self.kl_warmup_epochs and cfg.loss.method != "vdn":
+            raise ConfigError(f"--kl_warmup_epochs={self.kl_warmup_epochs}: only for "
+                              f"--method=vdn (--method={cfg.loss.method} has no KL term)")
         if self.sample_batch < 0:
             raise ConfigError(f"--sample_batch={self.sample_batch}: must be >= 0 (0 = all "
                               "samples)")

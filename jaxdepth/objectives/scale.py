@@ -232,8 +232,8 @@ def with_scale_terms(objective: Callable, cfg) -> Callable:
         return objective
     frame_ids = tuple(cfg.data.frame_ids)
 
-    def objective_with_scale(outputs, batch, key, epoch=None):
-        loss, aux = objective(outputs, batch, key)
+    def objective_with_scale(outputs, batch, key, epoch=None, **kwargs):
+        loss, aux = objective(outputs, batch, key, **kwargs)
         aux = dict(aux)
         t = pair_translations(outputs, frame_ids)
         for term in terms:
@@ -246,4 +246,5 @@ def with_scale_terms(objective: Callable, cfg) -> Callable:
     objective_with_scale.needs_epoch = (
         (sc.gps_weight > 0 and sc.gps_weight_schedule == "g2s_epoch")
         or (sc.velocity_weight > 0 and sc.velocity_warmup_epochs > 0))
+    objective_with_scale.needs_progress = getattr(objective, "needs_progress", False)
     return objective_with_scale

@@ -222,8 +222,14 @@ def posterior_samples(outputs: VDNOutputs, key, height, width, min_depth, max_de
 def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior = VAMP_PRIOR,
              min_depth=0.1, max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3,
              automask=True, identity_noise=1e-5, num_samples=10, kl_weight=1e-2,
-             sample_batch=0, sampling=geometry.sample_at_centers, pose_fn=md2.predicted_poses):
+             sample_batch=0, sampling=geometry.sample_at_centers, pose_fn=md2.predicted_poses,
+             kl_warmup_epochs=0, progress=None):
     """VDN's negative ELBO (module docstring). Returns (loss scalar, aux dict of scalars).
+
+    With kl_warmup_epochs = N > 0 (--kl_warmup_epochs, not in the paper) the KL's weight is
+    kl_weight * min(1, progress / N), progress being the epochs done after this update
+    (`make_train_step` passes it; None, e.g. in the posterior probe: the full weight), and aux
+    gets that weight as 'kl_weight'.
 
     All decoder scales are one vectorised computation: their full-resolution posteriors are
     stacked on a scale axis, sampled with one call ((S, n_scales, B, H, W, 1) samples from
@@ -260,17 +266,26 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
                                                md2.scale_image(batch, s))
                         for s, d in zip(scales, outputs.disps)])
     weights = jnp.asarray([1.0 / 2 ** s for s in scales], smooth.dtype)
-    loss = jnp.mean(photo + kl_weight * kl + disparity_smoothness * weights * smooth)
+    weight = kl_weight
+    if kl_warmup_epochs and progress is not None:
+        weight = kl_weight * jnp.minimum(1.0, progress / kl_warmup_epochs)
+    loss = jnp.mean(photo + weight * kl + disparity_smoothness * weights * smooth)
     aux = {"photometric": jnp.mean(photo), "kl": jnp.mean(kl), "smoothness": jnp.mean(smooth),
            "automask_fraction": jnp.mean(mask[:, 0]),
            "mean_scale": jnp.mean(outputs.scales[0]),
            "translation_norm": md2.translation_norm(T)}
+    if kl_warmup_epochs:
+        aux["kl_weight"] = jnp.asarray(weight, jnp.float32)
     return loss, aux
 
 
 def make_objective(cfg):
-    """Binds the config once; the prior (--prior) is chosen here, not branched on in the loss."""
-    return functools.partial(
+    """Binds the config once; the prior (--prior) is chosen here, not branched on in the loss.
+    With --kl_warmup_epochs the objective asks `make_train_step` for the progress."""
+    objective = functools.partial(
         vdn_loss, **md2.loss_settings(cfg), prior=make_prior(cfg),
         num_samples=cfg.vdn.num_samples, kl_weight=cfg.vdn.kl_weight,
-        sample_batch=cfg.vdn.sample_batch, pose_fn=md2.POSE_SOURCES[cfg.model.pose_source])
+        sample_batch=cfg.vdn.sample_batch, pose_fn=md2.POSE_SOURCES[cfg.model.pose_source],
+        kl_warmup_epochs=cfg.vdn.kl_warmup_epochs)
+    objective.needs_progress = cfg.vdn.kl_warmup_epochs > 0
+    return objective

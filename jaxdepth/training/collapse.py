@@ -68,8 +68,9 @@ def with_disparity_stats(objective: Callable, min_depth: float, max_depth: float
         stats = disparity_stats(jax.lax.stop_gradient(disps[0][..., :1]), min_depth, max_depth)
         return loss, {**aux, **stats}
 
-    # make_train_step reads this attribute to pass the epoch on.
+    # make_train_step reads these attributes to pass the epoch / progress on.
     wrapped.needs_epoch = getattr(objective, "needs_epoch", False)
+    wrapped.needs_progress = getattr(objective, "needs_progress", False)
     return wrapped
 
 

@@ -89,14 +89,19 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None,
     objective gets it, and so does the network as its AUGMENT_RNG stream (ManyDepth's
     lookup augmentation; a network that draws nothing compiles to the same step).
     An objective with ``needs_epoch`` (G2S's epoch-dependent weight) is also given
-    ``epoch = step // steps_per_epoch`` (traced: one compiled step for all epochs).
+    ``epoch = step // steps_per_epoch`` (traced: one compiled step for all epochs), and one
+    with ``needs_progress`` (VDN's KL warm-up) ``progress = (step + 1) / steps_per_epoch``,
+    the epochs done after this update (a traced float).
     """
     needs_epoch = getattr(objective, "needs_epoch", False)
-    if needs_epoch and steps_per_epoch < 1:
+    needs_progress = getattr(objective, "needs_progress", False)
+    if (needs_epoch or needs_progress) and steps_per_epoch < 1:
         raise ValueError("make_train_step: the objective needs the epoch; give steps_per_epoch")
 
     def step(state, batch, key):
         epoch = {"epoch": state["step"] // steps_per_epoch} if needs_epoch else {}
+        if needs_progress:
+            epoch["progress"] = (state["step"] + 1) / steps_per_epoch
         key = jax.random.fold_in(key, state["step"])
 
         def loss_fn(params):
