@@ -2,7 +2,7 @@
 side in one process (interleaved calls, medians), each checked against XLA's own result.
 
   .venv/bin/python benchmarks/bench_layers.py [--quick] [--out DIR]
-      [--sections pool,weight_grad,conv_matmul,step] [--reps 9] [--step_reps 8]
+      [--sections pool,weight_grad,conv_matmul,step,step_kernel] [--reps 9] [--step_reps 8]
 
 Sections:
 - **pool**: ResNet's 3x3 / 2 max pooling, forward + backward: `flax.linen.max_pool` (XLA's
@@ -12,13 +12,17 @@ Sections:
 - **weight_grad**: the kernel gradient of one convolution: XLA's (a convolution whose
   "batch" is the input channels and whose contraction depth per tap is the batch size)
   against im2col, the kh * kw strided slices of the padded input concatenated into patches
-  and one dot with the output gradient. Must agree to float32 rounding (1e-4 relative).
+  and one dot with the output gradient, and against `jaxdepth.kernels.conv_weight_grad`
+  (the native kernel of ``--conv_weight_grad=kernel``; layers with a multiple of 16 output
+  channels, when the kernel can be built). Must agree to float32 rounding (1e-4 relative).
 - **conv_matmul**: a whole convolution, forward and both gradients: XLA's convolution against
   patches @ kernel (what `layers.small_input_conv` does below the kernel's area), whose
   backward pass is two dots and the slices' transposes.
 - **step**: the Monodepth2 train step of bench_train_step.py (ResNet-18 depth and pose
   encoders, three max pools) compiled twice in this process, with `nn.max_pool` and with
   `layers.max_pool`, called alternately; the ratio per pair.
+- **step_kernel**: the same step compiled with XLA's kernel gradients and with
+  ``--conv_weight_grad=kernel``, called alternately; the ratio per pair.
 
 Shapes: the step's layers at 64x192, batch 8 (`--quick`, the demo's size) or 640x192,
 batch 4. Reported as milliseconds and ratios against XLA's formulation; nothing is asserted
@@ -93,6 +97,7 @@ def _conv_fns(kernel, stride, pad):
     import jax.numpy as jnp
     from jax import lax
 
+    from jaxdepth import kernels
     from jaxdepth.models.layers import conv_patches, patch_matmul_conv
 
     dn = ("NHWC", "HWIO", "NHWC")
@@ -111,13 +116,18 @@ def _conv_fns(kernel, stride, pad):
         p = conv_patches(x, (kernel, kernel), (stride, stride), ((pad, pad), (pad, pad)))
         return lax.dot_general(p, dy, (((0, 1, 2), (0, 1, 2)), ((), ()))).reshape(w.shape)
 
+    def wgrad_kernel(x, w, dy):
+        xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
+        return kernels.conv_weight_grad(xp, dy, (kernel, kernel), (stride, stride))
+
     def full(conv):
         def value_and_grads(x, w):
             y, vjp = jax.vjp(conv, x, w)
             return vjp(jnp.sin(y))
         return value_and_grads
 
-    return xla_conv, wgrad_xla, wgrad_im2col, full(xla_conv), full(patch_conv)
+    return (xla_conv, wgrad_xla, wgrad_im2col, wgrad_kernel, full(xla_conv),
+            full(patch_conv))
 
 
 def _rel_err(a, b):
@@ -157,22 +167,31 @@ def section_convs(layers, reps, which):
     import jax.numpy as jnp
     import numpy as np
 
+    from jaxdepth import kernels
+
     rows, ok = [], True
+    with_kernel = kernels.load()
+    if which == "weight_grad" and not with_kernel:
+        print(f"  weight_grad: no kernel column ({kernels.load_error()})", flush=True)
     for shape, kernel, stride, pad, cout in layers:
         rng = np.random.default_rng(0)
         x = jnp.asarray(rng.standard_normal(shape), jnp.float32)
         w = jnp.asarray(rng.standard_normal((kernel, kernel, shape[-1], cout)) * 0.05,
                         jnp.float32)
-        conv, wg_xla, wg_im2col, full_xla, full_patch = _conv_fns(kernel, stride, pad)
+        conv, wg_xla, wg_im2col, wg_kernel, full_xla, full_patch = _conv_fns(kernel, stride,
+                                                                              pad)
         label = f"{'x'.join(map(str, shape))} k{kernel} s{stride} p{pad} -> {cout}"
         if which == "weight_grad":
             dy = jnp.asarray(rng.standard_normal(jax.eval_shape(conv, x, w).shape),
                              jnp.float32)
             fns = {"xla": jax.jit(wg_xla), "im2col": jax.jit(wg_im2col)}
-            err = _rel_err(fns["xla"](x, w, dy), fns["im2col"](x, w, dy))
+            if with_kernel and cout % 16 == 0:
+                fns["kernel"] = jax.jit(wg_kernel)
+            ref = fns["xla"](x, w, dy)
+            err = max(_rel_err(ref, f(x, w, dy)) for f in fns.values())
             fwd = jax.jit(conv)
-            calls = {"xla": lambda: fns["xla"](x, w, dy),
-                     "im2col": lambda: fns["im2col"](x, w, dy), "forward": lambda: fwd(x, w)}
+            calls = {k: (lambda f=f: f(x, w, dy)) for k, f in fns.items()}
+            calls["forward"] = lambda: fwd(x, w)
         else:
             fns = {"xla": jax.jit(full_xla), "patch_matmul": jax.jit(full_patch)}
             err = max(_rel_err(a, b) for a, b in zip(fns["xla"](x, w),
@@ -209,6 +228,21 @@ def section_step(height, width, batch, reps):
     return [row]
 
 
+def section_step_kernel(height, width, batch, reps):
+    import numpy as np
+
+    import bench_train_step as bts
+
+    calls = {name: bts.compiled_step_call(bts.make_config(label, batch, height, width))[0]
+             for name, label in (("xla", "monodepth2"), ("kernel", "monodepth2+kernel"))}
+    times = _interleaved(calls, reps)
+    ratios = [a / b for a, b in zip(times["kernel"], times["xla"])]
+    row = _row(f"monodepth2 step {width}x{height} batch {batch}", times, "xla")
+    row.update(pair_ratio_median=float(np.median(ratios)), pair_ratio_min=min(ratios),
+               pair_ratio_max=max(ratios))
+    return [row]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="64x192, batch 8 (the demo's size)")
@@ -222,7 +256,7 @@ def main(argv=None):
     layers = LAYERS_QUICK if args.quick else LAYERS_FULL
     height, width, batch = (64, 192, 8) if args.quick else (192, 640, 4)
     sections = args.sections.split(",")
-    unknown = set(sections) - {"pool", "weight_grad", "conv_matmul", "step"}
+    unknown = set(sections) - {"pool", "weight_grad", "conv_matmul", "step", "step_kernel"}
     if unknown:
         ap.error(f"--sections: unknown {sorted(unknown)}")
     results, ok = {}, True
@@ -232,6 +266,8 @@ def main(argv=None):
             rows, good = section_pool(POOL_QUICK if args.quick else POOL_FULL, args.reps)
         elif name == "step":
             rows, good = section_step(height, width, batch, args.step_reps), True
+        elif name == "step_kernel":
+            rows, good = section_step_kernel(height, width, batch, args.step_reps), True
         else:
             rows, good = section_convs(layers, args.reps, name)
         ok &= good

@@ -44,9 +44,14 @@ METHODS = {
 
 
 def make_config(label, batch, height, width):
+    """The method's config; a label ending in "+kernel" (e.g. monodepth2+kernel) also sets
+    --conv_weight_grad=kernel."""
     from jaxdepth import config
 
-    name, overrides = METHODS[label]
+    base, _, extra = label.partition("+")
+    name, overrides = METHODS[base]
+    if extra == "kernel":
+        overrides = {**overrides, "model": {"conv_weight_grad": "kernel"}}
     cfg = config.replace(config.Config(), data=dict(dataset="synthetic", height=height,
                                                     width=width),
                          optim=dict(batch_size=batch), loss=dict(method=name))
@@ -135,7 +140,7 @@ def child(args):
     label, batch_size = args.config.split(":")
     row = {"config": args.config, "method": label, "batch": int(batch_size),
            "image": f"{args.width}x{args.height}"}
-    name = METHODS[label][0]
+    name = METHODS[label.partition("+")[0]][0]
     if name not in methods.available():
         row["skipped"] = f"method {name!r} not registered (available: {methods.available()})"
         return common.child_result({"row": row, "env": common.environment()})
@@ -201,7 +206,7 @@ def select_configs(spec, default):
     """--configs 'method:batch,...' (or the default list), each method checked."""
     configs = spec.split(",") if spec else list(default)
     for c in configs:
-        if c.split(":")[0] not in METHODS:
+        if c.split(":")[0].partition("+")[0] not in METHODS:
             raise SystemExit(f"--configs: unknown method in {c!r} (use {', '.join(METHODS)})")
     return configs
 

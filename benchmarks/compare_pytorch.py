@@ -16,6 +16,9 @@ Configurations (640x192; `--quick`: 192x64, train_b1 and infer_b1, one repetitio
   --prior fixed --num_samples 10 --sample_batch 1` (bench_train_step's vdn_fixed_remat);
   PyTorch: an approximation, Monodepth2's step with its loss run in a Python loop over the
   10 disparity samples (torch_worker.make_vdn_step).
+- train_b1_kernel, train_b4_kernel, vdn_b1_kernel (not in the default list): the same with
+  jaxdepth's ``--conv_weight_grad=kernel`` (`jaxdepth.kernels`), each against its own
+  interleaved PyTorch calls.
 
 Each side runs in its own long-lived process, speaking torch_worker's JSON line protocol:
 this script under jax's interpreter (`--jax_worker`) and benchmarks/torch_worker.py under
@@ -67,7 +70,16 @@ CONFIGS = {
     "vdn_b1": {"kind": "vdn", "batch": 1, "samples": 10,
                "what": "VDN-like S=10 step, batch 1 (PyTorch: Python loop over samples, "
                        "an approximation)"},
+    # the same on the jaxdepth side with --conv_weight_grad=kernel (jaxdepth.kernels), each
+    # against its own interleaved PyTorch calls
+    "train_b1_kernel": {"kind": "train", "batch": 1, "conv_weight_grad": "kernel",
+                        "what": "Monodepth2 train step, batch 1, --conv_weight_grad=kernel"},
+    "train_b4_kernel": {"kind": "train", "batch": 4, "conv_weight_grad": "kernel",
+                        "what": "Monodepth2 train step, batch 4, --conv_weight_grad=kernel"},
+    "vdn_b1_kernel": {"kind": "vdn", "batch": 1, "samples": 10, "conv_weight_grad": "kernel",
+                      "what": "VDN-like S=10 step, batch 1, --conv_weight_grad=kernel"},
 }
+DEFAULT_CONFIGS = ["train_b1", "train_b4", "infer_b1", "vdn_b1"]
 QUICK = ["train_b1", "infer_b1"]
 COLUMNS = ["config", "pytorch_s", "pytorch_min_s", "pytorch_max_s", "jaxdepth_s",
            "jaxdepth_min_s", "jaxdepth_max_s", "ratio", "ratio_min", "ratio_max",
@@ -94,7 +106,8 @@ class JaxSide:
         if msg["kind"] == "infer":
             call, info = _jax_inference(h, w)
         elif msg["kind"] in ("train", "vdn"):
-            call, info = _jax_train_step(msg["kind"], b, h, w, msg.get("samples"))
+            call, info = _jax_train_step(msg["kind"], b, h, w, msg.get("samples"),
+                                         msg.get("conv_weight_grad", "xla"))
         else:
             raise ValueError(f"unknown kind {msg['kind']!r} (train, vdn, infer)")
         setup_s = time.perf_counter() - t0
@@ -119,14 +132,15 @@ class JaxSide:
         return {"hello": self.hello, "setup": self.setup, "time": self.time, "peak": self.peak}
 
 
-def _jax_train_step(kind, batch_size, height, width, samples):
+def _jax_train_step(kind, batch_size, height, width, samples, conv_weight_grad="xla"):
     """(call, compile info) of one jitted train step on a synthetic batch, state carried
     from call to call: monodepth2, or VDN with `samples` samples, the fixed prior and
-    --sample_batch 1."""
+    --sample_batch 1; --conv_weight_grad as given."""
     import bench_train_step
     from jaxdepth import config
 
     label = "monodepth2" if kind == "train" else "vdn_fixed_remat"
+    label += "+kernel" if conv_weight_grad == "kernel" else ""
     cfg = bench_train_step.make_config(label, batch_size, height, width)
     if kind == "vdn":
         cfg = config.validate(config.replace(cfg, vdn=dict(num_samples=int(samples))))
@@ -399,7 +413,8 @@ def main(argv=None):
                     help="192x64, train_b1 and infer_b1, one repetition of one call")
     ap.add_argument("--out", default=None)
     ap.add_argument("--configs", default=None,
-                    help=f"comma list (default all: {','.join(CONFIGS)})")
+                    help=f"comma list of {', '.join(CONFIGS)} (default "
+                         f"{','.join(DEFAULT_CONFIGS)})")
     ap.add_argument("--reps", type=int, default=None, help="repetitions (default 5)")
     ap.add_argument("--steps", type=int, default=None,
                     help="timed train / VDN steps per side per repetition (default 2)")
@@ -418,7 +433,8 @@ def main(argv=None):
 
     t_start = time.perf_counter()
     h, w = (64, 192) if args.quick else (192, 640)
-    configs = args.configs.split(",") if args.configs else list(QUICK if args.quick else CONFIGS)
+    configs = (args.configs.split(",") if args.configs
+               else list(QUICK if args.quick else DEFAULT_CONFIGS))
     for c in configs:
         if c not in CONFIGS:
             ap.error(f"--configs: unknown {c!r} (use {', '.join(CONFIGS)})")

@@ -2,7 +2,7 @@
 module's imports from its source (no import is executed) and check the rules.
 
 - imports only run down the layers: evaluation -> training -> methods -> config ->
-  objectives -> models -> data -> recon -> core (a layer may import itself and below);
+  objectives -> models -> data -> recon -> kernels -> core (a layer may import itself and below);
 - no import cycles between jaxdepth modules;
 - no imports inside functions (the exceptions: `torch`, an optional dependency read only
   when a PyTorch file is converted, and `trimesh` where a synthetic room's mesh is built);
@@ -19,8 +19,8 @@ from training_fixtures import REPO
 
 PACKAGE = os.path.join(REPO, "jaxdepth")
 # layer of a module: its first package under jaxdepth/, or "core" for jaxdepth/<name>.py
-LAYERS = ("core", "recon", "data", "models", "objectives", "config", "methods", "training",
-          "evaluation")
+LAYERS = ("core", "kernels", "recon", "data", "models", "objectives", "config", "methods",
+          "training", "evaluation")
 RANK = {name: i for i, name in enumerate(LAYERS)}
 ENTRY = {"jaxdepth.cli": len(LAYERS)}   # the bin/ scripts' runner sits above everything
 # torch: optional, read only when a PyTorch file is converted; trimesh (~1 s with scipy.spatial

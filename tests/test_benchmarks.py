@@ -116,14 +116,21 @@ def test_bench_layers_formulations_agree_with_xla():
     sys.path.insert(0, str(REPO / "benchmarks"))
     import bench_layers
 
+    from jaxdepth import kernels
+
     rows, ok = bench_layers.section_pool([(2, 10, 14, 4)], reps=1)
     assert ok and rows[0]["grads_bit_equal"]
     layers = [((2, 9, 13, 3), 7, 2, 3, 8), ((2, 6, 10, 4), 3, 1, 1, 5),
-              ((1, 7, 9, 4), 3, 2, 1, 6), ((2, 6, 8, 4), 3, 1, 0, 3)]
+              ((1, 7, 9, 4), 3, 2, 1, 6), ((2, 6, 8, 4), 3, 1, 0, 3),
+              ((2, 6, 8, 4), 3, 2, 1, 16)]
     for which in ("weight_grad", "conv_matmul"):
         rows, ok = bench_layers.section_convs(layers, reps=1, which=which)
         assert ok and len(rows) == len(layers), rows
         assert all(r["max_rel_err"] < 1e-4 for r in rows)
+        if which == "weight_grad":
+            # the native kernel's column (its error is in max_rel_err), where it can be
+            # built: only the layer with a multiple of 16 output channels has one
+            assert [("kernel_ms" in r) for r in rows] == [False] * 4 + [kernels.load()]
 
 
 def test_bench_startup_times_a_fresh_import_and_names_what_it_loads():

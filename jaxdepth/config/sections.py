@@ -152,6 +152,11 @@ class ModelConfig:
         "within 0.6 % of both depth bounds at the default range")
     disp_restoring_strength: float = setting(
         1e-3, "the pull per unit of logit beyond --disp_restoring_bound, per pixel")
+    conv_weight_grad: str = setting(
+        "xla", "the convolutions' kernel gradient in training: xla (XLA's own) | kernel "
+        "(jaxdepth.kernels' native CPU kernel, compiled with the machine's C++ compiler on "
+        "first use; equal to XLA's up to float32 summation order; falls back to xla, "
+        "saying why, when it cannot be built)", choices=("xla", "kernel"))
 
     def validate(self, cfg: Config) -> None:
         """Encoders, depth range, scales."""
@@ -163,6 +168,9 @@ class ModelConfig:
         if not (0 < self.min_depth < self.max_depth):
             raise ConfigError(f"--min_depth={self.min_depth} --max_depth={self.max_depth}: need "
                               "0 < min < max")
+        if self.conv_weight_grad not in ("xla", "kernel"):
+            raise ConfigError(f"--conv_weight_grad={self.conv_weight_grad}: must be xla or "
+                              "kernel")
         scales = self.scales
         if sorted(scales) != list(scales) or scales[0] != 0 or max(scales) > 3:
             raise ConfigError(f"--scales={list(scales)}: ascending subset of 0..3 starting at 0")

@@ -5,7 +5,8 @@
 - `conv` / `reflect_conv3x3`: convolutions with explicit symmetric padding, initialised as
   `torch.nn.Conv2d` is by default (the decoders were tuned with that initialisation); a
   convolution whose input is spatially smaller than its kernel runs as one matmul
-  (`small_input_conv`).
+  (`small_input_conv`), and with ``--conv_weight_grad=kernel`` the others take their kernel
+  gradient from `jaxdepth.kernels` (`kernel_grad_conv`).
 - `upsample_nearest2x`: nearest-neighbour x2 upsampling by broadcasting (no gather).
 - `max_pool`: ResNet's 3x3 / 2 max pooling (torch's MaxPool2d padding semantics) whose
   gradient is computed tap by tap instead of by XLA's select-and-scatter.
@@ -21,6 +22,8 @@ from typing import Optional
 import jax
 import jax.numpy as jnp
 from flax import linen as nn
+
+from jaxdepth import kernels
 
 # The rng stream a network draws its train-time randomness from (ManyDepth's lookup-frame
 # augmentation): the train step passes its key, folded with the step, under this name.
@@ -58,7 +61,8 @@ def small_input_conv(inputs, kernel, window_strides, padding, lhs_dilation=None,
     0.31-0.34 s at 64 x 160 or 64 x 192 (where the map is 2 x 5 or 2 x 6, nothing is
     swapped). Gathering the kh * kw shifted taps into one (B * H' * W', kh * kw * Cin) matrix
     makes it a matmul forward and backward. Exact up to float32 summation order.
-    Any other case (dilations, groups, larger inputs) is `lax.conv_general_dilated` itself.
+    Larger inputs, when `kernels.use_conv_weight_grad` is on, go to `kernel_grad_conv` where
+    it applies. Any other case (dilations, groups) is `lax.conv_general_dilated` itself.
     """
     kh, kw = kernel.shape[:2]
     flax_layout = (dimension_numbers is not None
@@ -68,12 +72,51 @@ def small_input_conv(inputs, kernel, window_strides, padding, lhs_dilation=None,
              and all(d == 1 for d in (lhs_dilation or (1, 1)))
              and all(d == 1 for d in (rhs_dilation or (1, 1)))
              and not isinstance(padding, str))
-    if not (flax_layout and plain and inputs.shape[1] * inputs.shape[2] < kh * kw):
+    small = flax_layout and plain and inputs.shape[1] * inputs.shape[2] < kh * kw
+    if (flax_layout and plain and not small and kernels.conv_weight_grad_active()
+            and kernel.shape[-1] % 16 == 0 and inputs.dtype == kernel.dtype == jnp.float32):
+        pads = tuple((int(lo), int(hi)) for lo, hi in padding)
+        return kernel_grad_conv(inputs, kernel, tuple(window_strides), pads)
+    if not small:
         return jax.lax.conv_general_dilated(
             inputs, kernel, window_strides, padding, lhs_dilation=lhs_dilation,
             rhs_dilation=rhs_dilation, dimension_numbers=dimension_numbers,
             feature_group_count=feature_group_count, precision=precision)
     return patch_matmul_conv(inputs, kernel, window_strides, padding, precision)
+
+
+_FLAX_DIMS = ("NHWC", "HWIO", "NHWC")
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def kernel_grad_conv(inputs, kernel, window_strides, padding):
+    """NHWC / HWIO `lax.conv_general_dilated` (padding: ((top, bottom), (left, right))) whose
+    kernel gradient is `kernels.conv_weight_grad` (output channels a multiple of 16). The
+    forward pass and the input gradient are XLA's, bit for bit; the kernel gradient agrees
+    with XLA's to float32 summation order (tests/test_kernels.py)."""
+    return jax.lax.conv_general_dilated(inputs, kernel, window_strides, padding,
+                                        dimension_numbers=_FLAX_DIMS)
+
+
+def _kernel_grad_conv_fwd(inputs, kernel, window_strides, padding):
+    return kernel_grad_conv(inputs, kernel, window_strides, padding), (inputs, kernel)
+
+
+def _kernel_grad_conv_bwd(window_strides, padding, residuals, g):
+    inputs, kernel = residuals
+    _, input_vjp = jax.vjp(lambda x: jax.lax.conv_general_dilated(
+        x, kernel, window_strides, padding, dimension_numbers=_FLAX_DIMS), inputs)
+    (pt, pb), (pl, pr) = padding
+    padded = jnp.pad(inputs, ((0, 0), (max(pt, 0), max(pb, 0)), (max(pl, 0), max(pr, 0)),
+                              (0, 0)))
+    padded = padded[:, max(-pt, 0):padded.shape[1] - max(-pb, 0),
+                    max(-pl, 0):padded.shape[2] - max(-pr, 0)]
+    grad_kernel = kernels.conv_weight_grad(padded, g.astype(jnp.float32), kernel.shape[:2],
+                                           window_strides)
+    return input_vjp(g)[0], grad_kernel
+
+
+kernel_grad_conv.defvjp(_kernel_grad_conv_fwd, _kernel_grad_conv_bwd)
 
 
 def conv_patches(inputs, kernel_hw, window_strides, padding):

@@ -21,7 +21,7 @@ import numpy as np
 from jax._src import distributed  # the client jax.distributed.initialize makes
 from tqdm.auto import tqdm
 
-from jaxdepth import methods
+from jaxdepth import kernels, methods
 from jaxdepth.config import Config, ConfigError, check_files, validate
 from jaxdepth.training import checkpoint as ckpt_lib
 from jaxdepth.training import collapse, step as step_lib
@@ -408,6 +408,9 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                          process_count=jax.process_count(),
                          phases=list(zip(phase_starts, labels)),
                          compile_cache=compile_cache), flush=True)
+        if cfg.model.conv_weight_grad == "kernel" and not method.conv_kernel:
+            print(f"warning: --conv_weight_grad=kernel: {kernels.load_error()}; the "
+                  "convolutions' kernel gradient is XLA's", file=sys.stderr)
 
     def meta(step, epoch, metrics=None):
         return {"step": int(step), "epoch": int(epoch), "config": json.loads(cfg.to_json()),
