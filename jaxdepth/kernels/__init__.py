@@ -141,5 +141,5 @@ def conv_weight_grad(x_padded, g, kernel_hw, strides):
     work = float(b * ho * wo) * kh * kw * c * o
     parts = int(np.clip(work // PART_WORK, 1, max(1, os.cpu_count() or 1)))
     out = jax.ShapeDtypeStruct((kh, kw, c, o), jnp.float32)
-    return jax.ffi.ffi_call(TARGET, out)(
+    return jax.ffi.ffi_call(TARGET, out, vmap_method="sequential")(
         x_padded, g, sh=np.int64(strides[0]), sw=np.int64(strides[1]), parts=np.int64(parts))
