@@ -34,7 +34,7 @@ TARGET = "jaxdepth_conv_weight_grad"
 SYMBOL = "JaxdepthConvWeightGrad"
 FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-w")
 # Work (multiply-adds) per thread part of the weight gradient; below it one part.
-PART_WORK = 2.5e8
+PART_WORK = 2e7
 
 _state = {"loaded": None, "error": "", "use": False}
 
@@ -143,3 +143,4 @@ def conv_weight_grad(x_padded, g, kernel_hw, strides):
     out = jax.ShapeDtypeStruct((kh, kw, c, o), jnp.float32)
     return jax.ffi.ffi_call(TARGET, out, vmap_method="sequential")(
         x_padded, g, sh=np.int64(strides[0]), sw=np.int64(strides[1]), parts=np.int64(parts))
+

@@ -12,10 +12,11 @@
 // MR input channels x 16 NV output channels, i.e. MR x NV 16-float vectors.
 #include <algorithm>
 #include <atomic>
+#include <condition_variable>
 #include <cstdint>
 #include <cstring>
 #include <memory>
-#include <thread>
+#include <mutex>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -37,12 +38,13 @@ struct Shape {
 struct Block { int64_t r0, r1, j0, j1; };
 
 // acc += sum over the block's pixels p of x_p[c .. c + MR) (outer) g_p[o .. o + 16 NV).
+// With `first`, the tile starts from zero instead of dw (no memset, no read of dw).
 template <int MR, int NV>
 void tile(const Shape& s, const float* x, const float* g, const Block& blk, int64_t a,
-          int64_t b, int64_t c, int64_t o, float* dw) {
+          int64_t b, int64_t c, int64_t o, float* dw, bool first) {
   v16 acc[MR][NV];
   for (int m = 0; m < MR; ++m)
-    for (int v = 0; v < NV; ++v) acc[m][v] = load16(dw + m * s.O + 16 * v);
+    for (int v = 0; v < NV; ++v) acc[m][v] = first ? v16{} : load16(dw + m * s.O + 16 * v);
   const int64_t xs = s.SW * s.C;
   for (int64_t r = blk.r0; r < blk.r1; ++r) {
     const int64_t n = r / s.Ho, i = r % s.Ho;
@@ -66,28 +68,30 @@ void tile(const Shape& s, const float* x, const float* g, const Block& blk, int6
 // Channels [c, C) of one tap and output tile, MR at a time, the rest 8 / 4 / 2 / 1 at a time.
 template <int MR, int NV>
 void channel_tiles(const Shape& s, const float* x, const float* g, const Block& blk, int64_t a,
-                   int64_t b, int64_t c, int64_t o, float* dt) {
-  for (; c + MR <= s.C; c += MR) tile<MR, NV>(s, x, g, blk, a, b, c, o, dt + c * s.O + o);
-  if constexpr (MR > 1) channel_tiles<MR / 2, NV>(s, x, g, blk, a, b, c, o, dt);
+                   int64_t b, int64_t c, int64_t o, float* dt, bool first) {
+  for (; c + MR <= s.C; c += MR)
+    tile<MR, NV>(s, x, g, blk, a, b, c, o, dt + c * s.O + o, first);
+  if constexpr (MR > 1) channel_tiles<MR / 2, NV>(s, x, g, blk, a, b, c, o, dt, first);
 }
 
 template <int MR, int NV>
 void block_all_tiles(const Shape& s, const float* x, const float* g, const Block& blk,
-                     float* dw) {
+                     float* dw, bool first) {
   const int64_t ow = 16 * NV;
   for (int64_t t = 0; t < s.KH * s.KW; ++t) {
     const int64_t a = t / s.KW, b = t % s.KW;
     float* dt = dw + t * s.C * s.O;
-    for (int64_t o = 0; o + ow <= s.O; o += ow) channel_tiles<MR, NV>(s, x, g, blk, a, b, 0, o, dt);
+    for (int64_t o = 0; o + ow <= s.O; o += ow)
+      channel_tiles<MR, NV>(s, x, g, blk, a, b, 0, o, dt, first);
     for (int64_t o = (s.O / ow) * ow; o < s.O; o += 16)
-      channel_tiles<16, 1>(s, x, g, blk, a, b, 0, o, dt);
+      channel_tiles<16, 1>(s, x, g, blk, a, b, 0, o, dt, first);
   }
 }
 
-void run_block(const Shape& s, const float* x, const float* g, const Block& blk, float* dw) {
-  if (s.O % 64 == 0) block_all_tiles<4, 4>(s, x, g, blk, dw);
-  else if (s.O % 32 == 0) block_all_tiles<8, 2>(s, x, g, blk, dw);
-  else block_all_tiles<16, 1>(s, x, g, blk, dw);
+void run_block(const Shape& s, const float* x, const float* g, const Block& blk, float* dw,
+               bool first) {
+  if (s.O % 32 == 0) block_all_tiles<8, 2>(s, x, g, blk, dw, first);
+  else block_all_tiles<16, 1>(s, x, g, blk, dw, first);
 }
 
 // The blocks of output rows [r0, r1): ~kPixels pixels each.
@@ -107,29 +111,42 @@ std::vector<Block> blocks(const Shape& s, int64_t r0, int64_t r1) {
 
 void part_sum(const Shape& s, const float* x, const float* g, int64_t r0, int64_t r1,
               float* dw) {
-  std::memset(dw, 0, sizeof(float) * s.KH * s.KW * s.C * s.O);
-  for (const Block& blk : blocks(s, r0, r1)) run_block(s, x, g, blk, dw);
+  bool first = true;
+  for (const Block& blk : blocks(s, r0, r1)) {
+    run_block(s, x, g, blk, dw, first);
+    first = false;
+  }
+  if (first) std::memset(dw, 0, sizeof(float) * s.KH * s.KW * s.C * s.O);   // no pixels
 }
 
 // Work shared between the calling thread and the pool's threads: each takes the next
-// unclaimed part; the caller waits only for parts that others have claimed (running).
+// unclaimed part; the caller then sleeps until the parts that others claimed (and are
+// running) are done. A pool thread that starts after every part is claimed does nothing, so
+// the caller never waits for a thread that is busy elsewhere.
 struct Work {
   Shape s;
   const float* x;
   const float* g;
   int64_t parts;
-  std::vector<std::vector<float>> bufs;
+  std::vector<std::unique_ptr<float[]>> bufs;   // parts 1.. (part 0 sums into the result)
   float* out;
   std::atomic<int64_t> next{0};
-  std::atomic<int64_t> done{0};
+  int64_t done = 0;
+  std::mutex mu;
+  std::condition_variable cv;
 
-  float* buffer(int64_t p) { return p == 0 ? out : bufs[p - 1].data(); }
+  float* buffer(int64_t p) { return p == 0 ? out : bufs[p - 1].get(); }
   void drain() {
     for (int64_t p; (p = next.fetch_add(1)) < parts;) {
       const int64_t rows = s.B * s.Ho;
       part_sum(s, x, g, rows * p / parts, rows * (p + 1) / parts, buffer(p));
-      done.fetch_add(1, std::memory_order_release);
+      std::lock_guard<std::mutex> lock(mu);
+      if (++done == parts) cv.notify_all();
     }
+  }
+  void wait() {
+    std::unique_lock<std::mutex> lock(mu);
+    cv.wait(lock, [this] { return done == parts; });
   }
 };
 
@@ -154,14 +171,14 @@ ffi::Error ConvWeightGradImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F32> x,
   work->parts = parts;
   work->out = dw->typed_data();
   const int64_t size = s.KH * s.KW * s.C * s.O;
-  for (int64_t p = 1; p < parts; ++p) work->bufs.emplace_back(size);
+  for (int64_t p = 1; p < parts; ++p) work->bufs.emplace_back(new float[size]);
   const int64_t helpers = std::min<int64_t>(parts - 1, pool.num_threads());
   for (int64_t h = 0; h < helpers; ++h) pool.Schedule([work] { work->drain(); });
   work->drain();
-  while (work->done.load(std::memory_order_acquire) < parts) std::this_thread::yield();
+  work->wait();
   float* out = work->out;
   for (int64_t p = 1; p < parts; ++p) {
-    const float* b = work->bufs[p - 1].data();
+    const float* b = work->bufs[p - 1].get();
     for (int64_t k = 0; k < size; ++k) out[k] += b[k];
   }
   return ffi::Error::Success();
