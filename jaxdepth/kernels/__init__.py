@@ -143,4 +143,3 @@ def conv_weight_grad(x_padded, g, kernel_hw, strides):
     out = jax.ShapeDtypeStruct((kh, kw, c, o), jnp.float32)
     return jax.ffi.ffi_call(TARGET, out, vmap_method="sequential")(
         x_padded, g, sh=np.int64(strides[0]), sw=np.int64(strides[1]), parts=np.int64(parts))
-
