@@ -220,27 +220,28 @@ def section_step(height, width, batch, reps):
                 bts.make_config("monodepth2", batch, height, width))[0]
     finally:
         resnet.max_pool = tapwise
-    times = _interleaved(calls, reps)
-    ratios = [a / b for a, b in zip(times["tapwise"], times["xla"])]
-    row = _row(f"monodepth2 step {width}x{height} batch {batch}", times, "xla")
-    row.update(pair_ratio_median=float(np.median(ratios)), pair_ratio_min=min(ratios),
-               pair_ratio_max=max(ratios))
-    return [row]
+    return [_step_pair_row(calls, "tapwise", height, width, batch, reps)]
 
 
 def section_step_kernel(height, width, batch, reps):
-    import numpy as np
-
     import bench_train_step as bts
 
     calls = {name: bts.compiled_step_call(bts.make_config(label, batch, height, width))[0]
              for name, label in (("xla", "monodepth2"), ("kernel", "monodepth2+kernel"))}
+    return [_step_pair_row(calls, "kernel", height, width, batch, reps)]
+
+
+def _step_pair_row(calls, other, height, width, batch, reps):
+    """The row of two compiled steps ("xla" and `other`) called alternately `reps` times:
+    medians and the per-pair ratio other / xla."""
+    import numpy as np
+
     times = _interleaved(calls, reps)
-    ratios = [a / b for a, b in zip(times["kernel"], times["xla"])]
+    ratios = [a / b for a, b in zip(times[other], times["xla"])]
     row = _row(f"monodepth2 step {width}x{height} batch {batch}", times, "xla")
     row.update(pair_ratio_median=float(np.median(ratios)), pair_ratio_min=min(ratios),
                pair_ratio_max=max(ratios))
-    return [row]
+    return row
 
 
 def main(argv=None):

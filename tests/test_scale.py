@@ -289,9 +289,9 @@ def test_config_checks_name_the_flag():
         cfg_lib.validate(dataclasses.replace(odom, scale=cfg_lib.ScaleConfig(gps_weight=1.0)))
 
 
-def test_train_step_passes_the_epoch_to_an_epoch_dependent_objective():
-    """make_train_step gives a `needs_epoch` objective step // steps_per_epoch, traced (one
-    compiled step across epochs), and refuses to build without steps_per_epoch."""
+def _one_parameter_metrics(objective, steps, steps_per_epoch):
+    """The metrics of `steps` steps of make_train_step around `objective` on a one-parameter
+    network (one compiled step throughout; building without steps_per_epoch fails)."""
     import flax.linen as nn
     import optax
 
@@ -302,25 +302,44 @@ def test_train_step_passes_the_epoch_to_an_epoch_dependent_objective():
         def __call__(self, batch, train=False):
             return self.param("w", nn.initializers.ones, ())
 
-    def objective(w, batch, key, epoch=None):
-        return w ** 2, {"epoch": epoch, "weight": scale.g2s_epoch_weight(epoch, 5)}
-
-    objective.needs_epoch = True
     model, opt = One(), optax.sgd(0.0)
     params = model.init(jax.random.key(0), None)["params"]
     state = {"params": params, "batch_stats": {}, "opt_state": opt.init(params),
              "step": jnp.int32(0)}
-    fn = step_lib.make_train_step(model, objective, opt, steps_per_epoch=3)
+    with pytest.raises(ValueError, match="steps_per_epoch"):
+        step_lib.make_train_step(model, objective, opt)
+    fn = step_lib.make_train_step(model, objective, opt, steps_per_epoch=steps_per_epoch)
     seen = []
-    for _ in range(7):
+    for _ in range(steps):
         state, met = fn(state, None, jax.random.key(1))
-        seen.append((int(met["epoch"]), float(met["weight"])))
+        seen.append(met)
+    assert fn._cache_size() == 1
+    return seen
+
+
+def test_train_step_passes_the_epoch_to_an_epoch_dependent_objective():
+    """make_train_step gives a `needs_epoch` objective step // steps_per_epoch, traced (one
+    compiled step across epochs), and refuses to build without steps_per_epoch."""
+    def objective(w, batch, key, epoch=None):
+        return w ** 2, {"epoch": epoch, "weight": scale.g2s_epoch_weight(epoch, 5)}
+
+    objective.needs_epoch = True
+    seen = [(int(m["epoch"]), float(m["weight"]))
+            for m in _one_parameter_metrics(objective, 7, steps_per_epoch=3)]
     assert [e for e, _ in seen] == [0, 0, 0, 1, 1, 1, 2]
     np.testing.assert_allclose([w for _, w in seen], np.exp(np.array([e for e, _ in seen]) - 4.0),
                                rtol=1e-6)
-    assert fn._cache_size() == 1
-    with pytest.raises(ValueError, match="steps_per_epoch"):
-        step_lib.make_train_step(model, objective, opt)
+
+
+def test_train_step_passes_the_progress_to_a_progress_dependent_objective():
+    """A `needs_progress` objective (VDN's --kl_warmup_epochs) gets (step + 1) /
+    steps_per_epoch, traced (one compiled step), and the step needs steps_per_epoch."""
+    def objective(w, batch, key, progress=None):
+        return w ** 2, {"progress": progress}
+
+    objective.needs_progress = True
+    seen = [float(m["progress"]) for m in _one_parameter_metrics(objective, 6, steps_per_epoch=4)]
+    np.testing.assert_allclose(seen, np.arange(1, 7) / 4.0, rtol=1e-7)
 
 
 def test_validation_selects_scale_supervised_checkpoints_without_median_scaling(tmp_path):

@@ -172,37 +172,10 @@ def test_kl_warmup_scales_the_kl_weight_by_the_epochs_done(objective_case):
         np.testing.assert_allclose(float(loss), full, rtol=1e-5)
 
 
-def test_train_step_passes_the_progress_and_the_config_checks_the_flag():
-    """make_train_step gives a `needs_progress` objective (step + 1) / steps_per_epoch
-    (traced: one compiled step); the VDN objective asks for it only with the flag."""
-    import flax.linen as nn
-    import optax
-
+def test_kl_warmup_flag_is_checked_and_asks_the_train_step_for_the_progress():
+    """The VDN objective asks for the progress (tests/test_scale.py: make_train_step passes
+    it) only with --kl_warmup_epochs."""
     from jaxdepth import config
-    from jaxdepth.training import step as step_lib
-
-    class One(nn.Module):
-        @nn.compact
-        def __call__(self, batch, train=False):
-            return self.param("w", nn.initializers.ones, ())
-
-    def objective(w, batch, key, progress=None):
-        return w ** 2, {"progress": progress}
-
-    objective.needs_progress = True
-    model, opt = One(), optax.sgd(0.0)
-    params = model.init(jax.random.key(0), None)["params"]
-    state = {"params": params, "batch_stats": {}, "opt_state": opt.init(params),
-             "step": jnp.int32(0)}
-    fn = step_lib.make_train_step(model, objective, opt, steps_per_epoch=4)
-    seen = []
-    for _ in range(6):
-        state, met = fn(state, None, jax.random.key(1))
-        seen.append(float(met["progress"]))
-    np.testing.assert_allclose(seen, np.arange(1, 7) / 4.0, rtol=1e-7)
-    assert fn._cache_size() == 1
-    with pytest.raises(ValueError, match="steps_per_epoch"):
-        step_lib.make_train_step(model, objective, opt)
 
     base = config.replace(config.Config(), loss=dict(method="vdn"))
     assert not vdn.make_objective(base).needs_progress
