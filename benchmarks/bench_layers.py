@@ -117,8 +117,7 @@ def _conv_fns(kernel, stride, pad):
         return lax.dot_general(p, dy, (((0, 1, 2), (0, 1, 2)), ((), ()))).reshape(w.shape)
 
     def wgrad_kernel(x, w, dy):
-        xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
-        return kernels.conv_weight_grad(xp, dy, (kernel, kernel), (stride, stride))
+        return kernels.conv_weight_grad(x, dy, (kernel, kernel), (stride, stride), (pad, pad))
 
     def full(conv):
         def value_and_grads(x, w):

@@ -130,16 +130,18 @@ def conv_weight_grad_active() -> bool:
     return _state["use"]
 
 
-def conv_weight_grad(x_padded, g, kernel_hw, strides):
-    """(KH, KW, C, O) kernel gradient of the VALID convolution of the padded NHWC input
-    x_padded (B, Hp, Wp, C) whose output gradient is g (B, Ho, Wo, O); O % 16 == 0, float32.
+def conv_weight_grad(inputs, g, kernel_hw, strides, padding=(0, 0)):
+    """(KH, KW, C, O) kernel gradient of the convolution of the NHWC input (B, H, W, C),
+    zero-padded by padding = (top, left) (0 <= each < the kernel's size; bottom / right as
+    the output needs), whose output gradient is g (B, Ho, Wo, O); O % 16 == 0, float32.
     Deterministic: the number of thread parts depends only on the shapes and the number of
     cores."""
     kh, kw = kernel_hw
     b, ho, wo, o = g.shape
-    c = x_padded.shape[-1]
+    c = inputs.shape[-1]
     work = float(b * ho * wo) * kh * kw * c * o
     parts = int(np.clip(work // PART_WORK, 1, max(1, os.cpu_count() or 1)))
     out = jax.ShapeDtypeStruct((kh, kw, c, o), jnp.float32)
     return jax.ffi.ffi_call(TARGET, out, vmap_method="sequential")(
-        x_padded, g, sh=np.int64(strides[0]), sw=np.int64(strides[1]), parts=np.int64(parts))
+        inputs, g, sh=np.int64(strides[0]), sw=np.int64(strides[1]), pt=np.int64(padding[0]),
+        pl=np.int64(padding[1]), parts=np.int64(parts))

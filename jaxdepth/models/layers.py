@@ -73,9 +73,11 @@ def small_input_conv(inputs, kernel, window_strides, padding, lhs_dilation=None,
              and all(d == 1 for d in (rhs_dilation or (1, 1)))
              and not isinstance(padding, str))
     small = flax_layout and plain and inputs.shape[1] * inputs.shape[2] < kh * kw
+    pads = None if isinstance(padding, str) else tuple((int(lo), int(hi)) for lo, hi in padding)
     if (flax_layout and plain and not small and kernels.conv_weight_grad_active()
-            and kernel.shape[-1] % 16 == 0 and inputs.dtype == kernel.dtype == jnp.float32):
-        pads = tuple((int(lo), int(hi)) for lo, hi in padding)
+            and kernel.shape[-1] % 16 == 0 and inputs.dtype == kernel.dtype == jnp.float32
+            and all(0 <= p < k for (p, _), k in zip(pads, (kh, kw)))
+            and all(hi >= 0 for _, hi in pads)):
         return kernel_grad_conv(inputs, kernel, tuple(window_strides), pads)
     if not small:
         return jax.lax.conv_general_dilated(
@@ -90,8 +92,9 @@ _FLAX_DIMS = ("NHWC", "HWIO", "NHWC")
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
 def kernel_grad_conv(inputs, kernel, window_strides, padding):
-    """NHWC / HWIO `lax.conv_general_dilated` (padding: ((top, bottom), (left, right))) whose
-    kernel gradient is `kernels.conv_weight_grad` (output channels a multiple of 16). The
+    """NHWC / HWIO `lax.conv_general_dilated` (padding: ((top, bottom), (left, right)), top
+    and left below the kernel's size, none negative) whose kernel gradient is
+    `kernels.conv_weight_grad` (output channels a multiple of 16). The
     forward pass and the input gradient are XLA's, bit for bit; the kernel gradient agrees
     with XLA's to float32 summation order (tests/test_kernels.py)."""
     return jax.lax.conv_general_dilated(inputs, kernel, window_strides, padding,
@@ -106,13 +109,9 @@ def _kernel_grad_conv_bwd(window_strides, padding, residuals, g):
     inputs, kernel = residuals
     _, input_vjp = jax.vjp(lambda x: jax.lax.conv_general_dilated(
         x, kernel, window_strides, padding, dimension_numbers=_FLAX_DIMS), inputs)
-    (pt, pb), (pl, pr) = padding
-    padded = jnp.pad(inputs, ((0, 0), (max(pt, 0), max(pb, 0)), (max(pl, 0), max(pr, 0)),
-                              (0, 0)))
-    padded = padded[:, max(-pt, 0):padded.shape[1] - max(-pb, 0),
-                    max(-pl, 0):padded.shape[2] - max(-pr, 0)]
-    grad_kernel = kernels.conv_weight_grad(padded, g.astype(jnp.float32), kernel.shape[:2],
-                                           window_strides)
+    (pt, _), (pl, _) = padding
+    grad_kernel = kernels.conv_weight_grad(inputs, g.astype(jnp.float32), kernel.shape[:2],
+                                           window_strides, (pt, pl))
     return input_vjp(g)[0], grad_kernel
 
 
