@@ -1,14 +1,14 @@
 // The kernel gradient of a 2-D convolution in Flax's layouts (input NHWC, kernel HWIO), as an
 // XLA FFI custom call on the CPU (jaxdepth.kernels builds and registers it).
 //
-//   dw[a, b, c, o] = sum over n, i, j of x[n, i * sh + a, j * sw + b, c] * g[n, i, j, o]
+//   dw[a, b, c, o] = sum over n, i, j of x[n, i * sh + a - pt, j * sw + b - pl, c] g[n, i, j, o]
 //
 // x is the input (B, H, W, C), zero-padded by pt rows at the top and pl columns at the left
 // (and as much at the bottom / right as the output needs; taps in the padding are skipped,
 // nothing is copied), g the output gradient (B, Ho, Wo, O), dw the result (KH, KW, C, O);
-// O must be a multiple of 16. The output pixels are cut into fixed
-// parts (their number is an attribute, so the result does not depend on thread timing); each
-// part sums its pixels into its own buffer, and the buffers are added in part order. Within
+// O must be a multiple of 16. The output pixels are cut into fixed parts (their number is an
+// attribute, so the result does not depend on thread timing); each part sums its pixels into
+// its own buffer, and the buffers are added in part order. Within
 // a part, pixels are taken in blocks of ~256 (one row segment, or several short rows), and
 // for each block every (tap, channel tile, output tile) accumulates in registers: a tile of
 // MR input channels x 16 NV output channels, i.e. MR x NV 16-float vectors.
