@@ -119,7 +119,8 @@ def compiled_step_call(cfg):
     batch = step.put_batch(synthetic_batch(cfg), mesh)
     key = jax.random.key(0)
     holder = {"state": filled_state(method.model, optimizer, batch, mesh)}
-    train_step = step.make_train_step(method.model, method.objective, optimizer, mesh)
+    train_step = step.make_train_step(method.model, method.objective, optimizer, mesh,
+                                      conv_weight_grad=cfg.model.conv_weight_grad == "kernel")
     compiled, info = common.compile_timed(train_step, holder["state"], batch, key)
 
     def one_step():
@@ -157,7 +158,8 @@ def child(args):
         state = filled_state(method.model, optimizer, batch, mesh)
     row["init_s"] = time.perf_counter() - t0
     row["init"] = "step.init_state" if args.real_init else "filled abstract_state"
-    train_step = step.make_train_step(method.model, method.objective, optimizer, mesh)
+    train_step = step.make_train_step(method.model, method.objective, optimizer, mesh,
+                                      conv_weight_grad=cfg.model.conv_weight_grad == "kernel")
     compiled, info = common.compile_timed(train_step, state, batch, key)
     row.update(compile_s=info["lower_s"] + info["compile_s"], xla_flops=info["xla_flops"],
                xla_temp_gib=common.gib(info["xla_temp_bytes"]))

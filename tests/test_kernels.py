@@ -71,7 +71,8 @@ def test_kernel_gradient_matches_xla_and_a_float64_brute_force(shape, k, s, p, c
 
 def test_network_gradients_agree_and_the_switch_is_read_at_trace_time():
     """A ResNet-18 encoder's loss gradient with the kernel on equals XLA's to float32
-    rounding, leaf by leaf; turning it off gives XLA's program back (no custom call)."""
+    rounding, leaf by leaf; outside the `use_conv_weight_grad` block the program is XLA's
+    (no custom call)."""
     from jaxdepth.models.resnet import ResnetEncoder
 
     net = ResnetEncoder(num_layers=18)
@@ -84,15 +85,13 @@ def test_network_gradients_agree_and_the_switch_is_read_at_trace_time():
         return sum(jnp.mean(f ** 2) for f in feats)
 
     grads = {}
-    try:
-        for on in (False, True):
-            assert kernels.use_conv_weight_grad(on) == on
+    for on in (False, True):
+        with kernels.use_conv_weight_grad(on) as active:
+            assert active == on
             fn = jax.jit(jax.grad(loss))
-            text = fn.lower(variables["params"]).as_text()
-            assert (kernels.TARGET in text) == on
+            assert (kernels.TARGET in fn.lower(variables["params"]).as_text()) == on
             grads[on] = fn(variables["params"])
-    finally:
-        kernels.use_conv_weight_grad(False)
+        assert not kernels.conv_weight_grad_active()
     leaves = jax.tree_util.tree_leaves_with_path(grads[True])
     ref = dict(jax.tree_util.tree_leaves_with_path(grads[False]))
     assert len(leaves) == len(ref) > 40
@@ -103,28 +102,45 @@ def test_network_gradients_agree_and_the_switch_is_read_at_trace_time():
                                    err_msg=jax.tree_util.keystr(path))
 
 
-def test_the_flag_turns_the_kernel_on_when_a_method_is_built():
-    from jaxdepth import config, methods
+def test_the_train_step_takes_the_kernel_only_when_asked():
+    """make_train_step(conv_weight_grad=True) traces its own step with the kernel, and only
+    that step (one built without it is XLA's, whichever is traced first); the flag is
+    checked."""
+    import flax.linen as nn
+    import optax
 
+    from jaxdepth import config
+    from jaxdepth.training import step as step_lib
+
+    class Net(nn.Module):
+        @nn.compact
+        def __call__(self, batch, train=False):
+            return layers.conv(batch, 16, 3, padding=1)
+
+    def objective(y, batch, key):
+        return jnp.mean(y ** 2), {}
+
+    model, opt = Net(), optax.sgd(0.1)
+    x = jnp.ones((1, 8, 8, 3))
+    params = model.init(jax.random.key(0), x)["params"]
+    state = {"params": params, "batch_stats": {}, "opt_state": opt.init(params),
+             "step": jnp.int32(0)}
+    texts = {on: step_lib.make_train_step(model, objective, opt, conv_weight_grad=on)
+             .lower(state, x, jax.random.key(1)).as_text() for on in (True, False)}
+    assert kernels.TARGET in texts[True] and kernels.TARGET not in texts[False]
+    assert not kernels.conv_weight_grad_active()
     base = config.replace(config.Config(), data=dict(height=64, width=96))
-    try:
-        on = methods.get(config.validate(config.replace(base, model=dict(
-            conv_weight_grad="kernel"))))
-        assert on.conv_kernel and kernels.conv_weight_grad_active()
-        off = methods.get(config.validate(base))
-        assert not off.conv_kernel and not kernels.conv_weight_grad_active()
-    finally:
-        kernels.use_conv_weight_grad(False)
     with pytest.raises(config.ConfigError, match="--conv_weight_grad"):
         config.validate(config.replace(base, model=dict(conv_weight_grad="fast")))
 
 
 def test_without_a_compiler_load_says_why_and_training_keeps_xla(monkeypatch, tmp_path):
-    monkeypatch.setattr(kernels, "_state", {"loaded": None, "error": "", "use": False})
+    monkeypatch.setattr(kernels, "_state", {"loaded": None, "error": ""})
     monkeypatch.setenv("CXX", "")
     monkeypatch.setenv("JAXDEPTH_KERNEL_DIR", str(tmp_path))
     monkeypatch.setattr(kernels.shutil, "which", lambda name: None)
     assert not kernels.load()
     assert "no C++ compiler" in kernels.load_error()
-    assert not kernels.use_conv_weight_grad(True)
+    with kernels.use_conv_weight_grad(True) as active:
+        assert not active and not kernels.conv_weight_grad_active()
     assert not list(tmp_path.iterdir())

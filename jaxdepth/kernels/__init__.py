@@ -5,8 +5,10 @@
   input channels and whose contraction depth per tap is the batch size, 2-4x slower than its
   own forward pass for the same flops (benchmarks/README.md); this one sums outer products
   of input taps and output gradients tile by tile in registers. `models.layers` uses it for
-  the weight gradient of every eligible convolution when `use_conv_weight_grad(True)` was
-  called (``--conv_weight_grad=kernel``); the input gradient stays XLA's.
+  the weight gradient of every eligible convolution traced inside
+  ``with use_conv_weight_grad(True):`` (`training.step.make_train_step` with
+  ``conv_weight_grad=True``, i.e. ``--conv_weight_grad=kernel``); the input gradient stays
+  XLA's.
 
 `load()` compiles the source once per machine with the C++ compiler (``$CXX``, else g++ /
 c++; -O3 -march=native, against `jax.ffi.include_dir()`) into
@@ -17,6 +19,8 @@ compiler `load()` returns False and says why (`load_error`), and the callers fal
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import ctypes
 import hashlib
 import os
@@ -36,7 +40,10 @@ FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-w")
 # Work (multiply-adds) per thread part of the weight gradient; below it one part.
 PART_WORK = 2e7
 
-_state = {"loaded": None, "error": "", "use": False}
+_state = {"loaded": None, "error": ""}
+# Whether convolutions traced now take the kernel gradient (per thread / context: a step
+# traced in a background compile thread reads its own setting).
+_USE = contextvars.ContextVar("jaxdepth_conv_weight_grad", default=False)
 
 
 def kernel_dir(environ=os.environ) -> str:
@@ -119,15 +126,19 @@ def load_error() -> str:
     return _state["error"]
 
 
-def use_conv_weight_grad(enabled: bool) -> bool:
-    """Turns the weight-gradient kernel on (after `load()`) or off for convolutions traced
-    from now on; returns whether it is on. A process-wide setting, read at trace time."""
-    _state["use"] = bool(enabled) and load()
-    return _state["use"]
+@contextlib.contextmanager
+def use_conv_weight_grad(enabled: bool):
+    """Within the block, convolutions traced take their kernel gradient from the kernel when
+    `enabled` and `load()` succeeds (yields whether they do); outside, XLA's."""
+    token = _USE.set(bool(enabled) and load())
+    try:
+        yield _USE.get()
+    finally:
+        _USE.reset(token)
 
 
 def conv_weight_grad_active() -> bool:
-    return _state["use"]
+    return _USE.get()
 
 
 def conv_weight_grad(inputs, g, kernel_hw, strides, padding=(0, 0)):

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxdepth import kernels, metrics
+from jaxdepth import metrics
 from jaxdepth.config import Config, ConfigError, lr_boundaries, replace
 from jaxdepth.methods.pictures import colormap
 from jaxdepth.objectives import scale as scale_terms
@@ -68,8 +68,6 @@ class Method:
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
-        # --conv_weight_grad: read when the train step is traced (models.layers).
-        self.conv_kernel = kernels.use_conv_weight_grad(cfg.model.conv_weight_grad == "kernel")
         self.model = self.build_model(cfg)
         # Metric-scale terms (velocity / GPS) add to any method's objective, chosen here once.
         self.objective = scale_terms.with_scale_terms(self.build_objective(cfg), cfg)

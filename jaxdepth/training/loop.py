@@ -393,9 +393,11 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
     phases = method.train_phases(steps_per_epoch)
     # Each objective also reports the collapse statistics of its disparity (stop_gradient,
     # outside the loss: the same loss and gradients).
+    conv_kernel = cfg.model.conv_weight_grad == "kernel"
     phase_fns = [step_lib.make_train_step(
         model, collapse.with_disparity_stats(objective, cfg.model.min_depth, cfg.model.max_depth),
-        optimizer, mesh, steps_per_epoch) for _, model, objective in phases]
+        optimizer, mesh, steps_per_epoch, conv_weight_grad=conv_kernel)
+        for _, model, objective in phases]
     phase_starts = [first for first, _, _ in phases]
     labels = method.phase_labels(phase_starts, steps_per_epoch)
     key = jax.random.key(cfg.run.seed + 1)
@@ -408,7 +410,7 @@ def train(cfg: Config, flags_text: str | None = None) -> dict:
                          process_count=jax.process_count(),
                          phases=list(zip(phase_starts, labels)),
                          compile_cache=compile_cache), flush=True)
-        if cfg.model.conv_weight_grad == "kernel" and not method.conv_kernel:
+        if conv_kernel and not kernels.load():
             print(f"warning: --conv_weight_grad=kernel: {kernels.load_error()}; the "
                   "convolutions' kernel gradient is XLA's", file=sys.stderr)
 

@@ -16,6 +16,7 @@ import numpy as np
 import optax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
+from jaxdepth import kernels
 from jaxdepth.models.layers import AUGMENT_RNG
 
 
@@ -79,7 +80,7 @@ def abstract_state(model, optimizer, sample_batch, mesh=None):
 
 
 def make_train_step(model, objective: Callable, optimizer, mesh=None,
-                    steps_per_epoch: int = 0):
+                    steps_per_epoch: int = 0, conv_weight_grad: bool = False):
     """Returns ``step(state, batch, key) -> (state, metrics)``, jitted, state donated.
 
     objective(outputs, batch, key) -> (loss, aux scalars); `outputs` is what
@@ -91,7 +92,9 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None,
     An objective with ``needs_epoch`` (G2S's epoch-dependent weight) is also given
     ``epoch = step // steps_per_epoch`` (traced: one compiled step for all epochs), and one
     with ``needs_progress`` (VDN's KL warm-up) ``progress = (step + 1) / steps_per_epoch``,
-    the epochs done after this update (a traced float).
+    the epochs done after this update (a traced float). conv_weight_grad: the convolutions'
+    kernel gradients from `jaxdepth.kernels` (--conv_weight_grad=kernel; XLA's when it
+    cannot be built), set for this step's trace only.
     """
     needs_epoch = getattr(objective, "needs_epoch", False)
     needs_progress = getattr(objective, "needs_progress", False)
@@ -99,6 +102,10 @@ def make_train_step(model, objective: Callable, optimizer, mesh=None,
         raise ValueError("make_train_step: the objective needs the epoch; give steps_per_epoch")
 
     def step(state, batch, key):
+        with kernels.use_conv_weight_grad(conv_weight_grad):
+            return traced_step(state, batch, key)
+
+    def traced_step(state, batch, key):
         epoch = {"epoch": state["step"] // steps_per_epoch} if needs_epoch else {}
         if needs_progress:
             epoch["progress"] = (state["step"] + 1) / steps_per_epoch
