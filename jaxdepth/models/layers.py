@@ -110,8 +110,8 @@ def _kernel_grad_conv_bwd(window_strides, padding, residuals, g):
     _, input_vjp = jax.vjp(lambda x: jax.lax.conv_general_dilated(
         x, kernel, window_strides, padding, dimension_numbers=_FLAX_DIMS), inputs)
     (pt, _), (pl, _) = padding
-    grad_kernel = kernels.conv_weight_grad(inputs, g.astype(jnp.float32), kernel.shape[:2],
-                                           window_strides, (pt, pl))
+    grad_kernel = kernels.conv_weight_grad(inputs, g, kernel.shape[:2], window_strides,
+                                           (pt, pl))
     return input_vjp(g)[0], grad_kernel
 
 

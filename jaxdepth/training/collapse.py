@@ -69,8 +69,8 @@ def with_disparity_stats(objective: Callable, min_depth: float, max_depth: float
         return loss, {**aux, **stats}
 
     # make_train_step reads these attributes to pass the epoch / progress on.
-    wrapped.needs_epoch = getattr(objective, "needs_epoch", False)
-    wrapped.needs_progress = getattr(objective, "needs_progress", False)
+    for name in ("needs_epoch", "needs_progress"):
+        setattr(wrapped, name, getattr(objective, name, False))
     return wrapped
 
 
