@@ -172,18 +172,56 @@ def test_kl_warmup_scales_the_kl_weight_by_the_epochs_done(objective_case):
         np.testing.assert_allclose(float(loss), full, rtol=1e-5)
 
 
+def test_prior_anneal_goes_from_the_fixed_prior_to_the_vamp_prior(objective_case):
+    """--prior_fixed_anneal_epochs=N: at progress p the loss is the constant mixture's
+    (`vamp_with_fixed`, an independent formulation) at w = 1 - (1 - w_end) min(1, p / N); at
+    w = 1 it is the fixed prior's loss and the pseudo-images get no gradient; after the
+    anneal the paper's VampPrior's."""
+    batch, outputs, _, _, _, _ = objective_case
+    key = jax.random.key(3)
+
+    def loss_with(prior, **kw):
+        return vdn.vdn_loss(outputs, batch, key, frame_ids=FRAMES, scales=SCALES, prior=prior,
+                            min_depth=MIN_D, max_depth=MAX_D, identity_noise=0.0,
+                            num_samples=S, kl_weight=0.3, disparity_smoothness=0.01, **kw)
+
+    annealed = jax.jit(lambda p, w_end: loss_with(
+        vdn.VAMP_PRIOR, prior_fixed_weight=w_end, prior_fixed_anneal_epochs=4, progress=p))
+    for p, w_end, want_w in ((1.0, 0.0, 0.75), (3.0, 0.1, 0.325), (6.0, 0.1, 0.1)):
+        loss, aux = annealed(p, w_end)
+        np.testing.assert_allclose(float(aux["prior_fixed_weight"]), want_w, rtol=1e-6)
+        want, _ = loss_with(vdn.vamp_with_fixed(want_w))
+        np.testing.assert_allclose(float(loss), float(want), rtol=1e-5)
+    for p, prior in ((0.0, vdn.FIXED_PRIOR), (4.0, vdn.VAMP_PRIOR), (9.0, vdn.VAMP_PRIOR)):
+        loss, aux = annealed(p, 0.0)
+        want, _ = loss_with(prior)
+        np.testing.assert_allclose(float(loss), float(want), rtol=1e-6)
+    grads = jax.grad(lambda o: vdn.vdn_loss(
+        o, batch, key, frame_ids=FRAMES, scales=SCALES, min_depth=MIN_D, max_depth=MAX_D,
+        identity_noise=0.0, num_samples=S, kl_weight=0.3, prior_fixed_anneal_epochs=4,
+        progress=0.0)[0])(outputs)
+    assert all(float(jnp.abs(g).max()) == 0.0 for g in grads.pseudo_disps + grads.pseudo_scales)
+    assert all(float(jnp.abs(g).max()) > 0.0 for g in grads.disps + grads.scales)
+
+
 def test_kl_warmup_flag_is_checked_and_asks_the_train_step_for_the_progress():
     """The VDN objective asks for the progress (tests/test_scale.py: make_train_step passes
-    it) only with --kl_warmup_epochs."""
+    it) only with --kl_warmup_epochs or --prior_fixed_anneal_epochs."""
     from jaxdepth import config
 
     base = config.replace(config.Config(), loss=dict(method="vdn"))
     assert not vdn.make_objective(base).needs_progress
-    ramped = config.validate(config.replace(base, vdn=dict(kl_warmup_epochs=3)))
-    assert vdn.make_objective(ramped).needs_progress
+    for ramp in (dict(kl_warmup_epochs=3), dict(prior_fixed_anneal_epochs=3)):
+        ramped = config.validate(config.replace(base, vdn=ramp))
+        assert vdn.make_objective(ramped).needs_progress
     for cfg, message in ((config.replace(base, vdn=dict(kl_warmup_epochs=-1)), "must be >= 0"),
                          (config.replace(config.Config(), vdn=dict(kl_warmup_epochs=2)),
-                          "only for --method=vdn")):
+                          "only for --method=vdn"),
+                         (config.replace(base, vdn=dict(prior_fixed_anneal_epochs=-1)),
+                          "must be >= 0"),
+                         (config.replace(base, vdn=dict(prior="fixed",
+                                                        prior_fixed_anneal_epochs=2)),
+                          "only for --method=vdn with --prior=vamp")):
         with pytest.raises(config.ConfigError, match=re.escape(message)):
             config.validate(cfg)
 

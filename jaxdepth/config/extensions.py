@@ -28,6 +28,11 @@ class VDNConfig:
         0.0, "VDN VampPrior: weight w of the fixed prior mixed in, p = (1 - w) VampPrior + w "
         "TN(0.5, 2.0) (0 = the paper's VampPrior); bounds the KL and its gradient where a "
         "posterior is far from every pseudo-image component")
+    prior_fixed_anneal_epochs: int = setting(
+        0, "VDN VampPrior: anneals the fixed prior's weight w linearly from 1 (the fixed prior "
+        "alone) to --prior_fixed_weight over the first N epochs (update k at 1 - (k + 1) / "
+        "(N * steps_per_epoch) of the way), so that the VampPrior takes over gradually; 0 = "
+        "a constant w. Not in the paper")
     kl_weight: float = setting(
         1e-2, "VDN: weight of the KL term; KL and photometric term are both means over "
         "pixels, so 1 is the exact ELBO of the likelihood exp(-sum of errors)")
@@ -72,6 +77,14 @@ class VDNConfig:
         if self.prior_fixed_weight and self.prior != "vamp":
             raise ConfigError(f"--prior_fixed_weight={self.prior_fixed_weight}: only for "
                               "--prior=vamp (the fixed prior is already the fixed prior)")
+        if self.prior_fixed_anneal_epochs < 0:
+            raise ConfigError(f"--prior_fixed_anneal_epochs={self.prior_fixed_anneal_epochs}: "
+                              "must be >= 0")
+        if self.prior_fixed_anneal_epochs and (self.prior != "vamp"
+                                               or cfg.loss.method != "vdn"):
+            raise ConfigError(f"--prior_fixed_anneal_epochs={self.prior_fixed_anneal_epochs}: "
+                              "only for --method=vdn with --prior=vamp (it anneals the fixed "
+                              "prior's share of the VampPrior mixture)")
         if self.point_estimate != "mode" and cfg.loss.method != "vdn":
             raise ConfigError(f"--point_estimate={self.point_estimate}: only for --method=vdn "
                               f"(--method={cfg.loss.method} has no disparity posterior)")

@@ -194,6 +194,32 @@ def vamp_with_fixed(weight: float) -> Prior:
     return Prior(_vamp_params, log_prob)
 
 
+def annealed_vamp_with_fixed(weight) -> Prior:
+    """`vamp_with_fixed` for a traced weight w in [0, 1] (--prior_fixed_anneal_epochs): at
+    w = 1 exactly the fixed prior, at w = 0 exactly the VampPrior, the mixture between.
+
+    Why: the fixed prior trains at the demo's rate and leaves the flat start early; annealed
+    from it, the VampPrior's pseudo-images can follow posteriors that already depend on
+    their image instead of pulling untrained ones together (`vamp_with_fixed`)."""
+    w = jnp.asarray(weight, jnp.float32)
+    inner = jnp.clip(w, 1e-6, 1.0 - 1e-6)    # the mixture's logs stay finite at the ends
+
+    def log_prob(x, params, low, high):
+        vamp = _vamp_log_prob(x, params, low, high)
+        fixed = _fixed_log_prob(x, (), low, high)
+        mixed = jnp.logaddexp(jnp.log1p(-inner) + vamp, jnp.log(inner) + fixed)
+        return jnp.where(w >= 1.0, fixed, jnp.where(w <= 0.0, vamp, mixed))
+
+    return Prior(_vamp_params, log_prob)
+
+
+def fixed_weight_at(progress, final_weight, anneal_epochs):
+    """--prior_fixed_anneal_epochs: the fixed prior's weight after `progress` epochs, linear
+    from 1 to final_weight over anneal_epochs, then final_weight."""
+    done = jnp.minimum(1.0, progress / anneal_epochs)
+    return 1.0 - (1.0 - final_weight) * done
+
+
 def make_prior(cfg) -> Prior:
     """--prior, with --prior_fixed_weight mixed into the VampPrior."""
     if cfg.vdn.prior == "vamp" and cfg.vdn.prior_fixed_weight > 0:
@@ -223,13 +249,17 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
              min_depth=0.1, max_depth=100.0, ssim_alpha=0.85, disparity_smoothness=1e-3,
              automask=True, identity_noise=1e-5, num_samples=10, kl_weight=1e-2,
              sample_batch=0, sampling=geometry.sample_at_centers, pose_fn=md2.predicted_poses,
-             kl_warmup_epochs=0, progress=None):
+             kl_warmup_epochs=0, prior_fixed_weight=0.0, prior_fixed_anneal_epochs=0,
+             progress=None):
     """VDN's negative ELBO (module docstring). Returns (loss scalar, aux dict of scalars).
 
     With kl_warmup_epochs = N > 0 (--kl_warmup_epochs, not in the paper) the KL's weight is
     kl_weight * min(1, progress / N), progress being the epochs done after this update
     (`make_train_step` passes it; None, e.g. in the posterior probe: the full weight), and aux
-    gets that weight as 'kl_weight'.
+    gets that weight as 'kl_weight'. With prior_fixed_anneal_epochs = N > 0
+    (--prior_fixed_anneal_epochs, not in the paper) the prior is the VampPrior mixed with the
+    fixed prior at weight `fixed_weight_at(progress, prior_fixed_weight, N)` (no progress:
+    prior_fixed_weight), instead of `prior`; aux gets it as 'prior_fixed_weight'.
 
     All decoder scales are one vectorised computation: their full-resolution posteriors are
     stacked on a scale axis, sampled with one call ((S, n_scales, B, H, W, 1) samples from
@@ -242,6 +272,10 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
     _, _, height, width, _ = images.shape
     low, high = disparity_bounds(min_depth, max_depth)
     T = pose_fn(outputs, batch, frame_ids)
+    if prior_fixed_anneal_epochs:
+        fixed_weight = (prior_fixed_weight if progress is None else
+                        fixed_weight_at(progress, prior_fixed_weight, prior_fixed_anneal_epochs))
+        prior = annealed_vamp_with_fixed(fixed_weight)
     identity = md2.identity_errors(images, ssim_alpha) if automask else None
     sample_key, noise_key = jax.random.split(key)
     loc, scale, samples = posterior_samples(outputs, sample_key, height, width, min_depth,
@@ -276,16 +310,21 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
            "translation_norm": md2.translation_norm(T)}
     if kl_warmup_epochs:
         aux["kl_weight"] = jnp.asarray(weight, jnp.float32)
+    if prior_fixed_anneal_epochs:
+        aux["prior_fixed_weight"] = jnp.asarray(fixed_weight, jnp.float32)
     return loss, aux
 
 
 def make_objective(cfg):
     """Binds the config once; the prior (--prior) is chosen here, not branched on in the loss.
-    With --kl_warmup_epochs the objective asks `make_train_step` for the progress."""
+    With --kl_warmup_epochs or --prior_fixed_anneal_epochs the objective asks
+    `make_train_step` for the progress."""
     objective = functools.partial(
         vdn_loss, **md2.loss_settings(cfg), prior=make_prior(cfg),
         num_samples=cfg.vdn.num_samples, kl_weight=cfg.vdn.kl_weight,
         sample_batch=cfg.vdn.sample_batch, pose_fn=md2.POSE_SOURCES[cfg.model.pose_source],
-        kl_warmup_epochs=cfg.vdn.kl_warmup_epochs)
-    objective.needs_progress = cfg.vdn.kl_warmup_epochs > 0
+        kl_warmup_epochs=cfg.vdn.kl_warmup_epochs, prior_fixed_weight=cfg.vdn.prior_fixed_weight,
+        prior_fixed_anneal_epochs=cfg.vdn.prior_fixed_anneal_epochs)
+    objective.needs_progress = (cfg.vdn.kl_warmup_epochs > 0
+                                or cfg.vdn.prior_fixed_anneal_epochs > 0)
     return objective
