@@ -93,9 +93,10 @@ def _tn_logpdf(x, loc, scale):
                                         scale=scale)
 
 
-def _reference_kl(outputs, loc, scale, samples):
+def _reference_kl(outputs, loc, scale, samples, fixed_weight=0.0):
     """(n_scales,) Monte-Carlo KL to the VampPrior in float64 with scipy densities; the pseudo
-    posteriors upsampled here with jax.image.resize (Monodepth2's bilinear upsampling)."""
+    posteriors upsampled here with jax.image.resize (Monodepth2's bilinear upsampling). With
+    fixed_weight w the prior is (1 - w) VampPrior + w TN(0.5, 2.0)."""
     kls = []
     for j, s in enumerate(SCALES):
         x = samples[:, j].astype(np.float64)                       # (S, B, H, W, 1)
@@ -108,6 +109,11 @@ def _reference_kl(outputs, loc, scale, samples):
         p_scale = np.asarray(ps, np.float64)
         log_k = np.stack([_tn_logpdf(x, p_loc[k], p_scale[k]) for k in range(NUM_PSEUDO)])
         log_p = scipy.special.logsumexp(log_k, axis=0) - np.log(NUM_PSEUDO)
+        if fixed_weight:
+            log_fixed = _tn_logpdf(x, 0.5, 2.0)
+            log_p = (np.logaddexp(np.log1p(-fixed_weight) + log_p,
+                                  np.log(fixed_weight) + log_fixed)
+                     if fixed_weight < 1 else log_fixed)
         kls.append(np.mean(log_q - log_p))
     return np.array(kls)
 
@@ -173,35 +179,32 @@ def test_kl_warmup_scales_the_kl_weight_by_the_epochs_done(objective_case):
 
 
 def test_prior_anneal_goes_from_the_fixed_prior_to_the_vamp_prior(objective_case):
-    """--prior_fixed_anneal_epochs=N: at progress p the loss is the constant mixture's
-    (`vamp_with_fixed`, an independent formulation) at w = 1 - (1 - w_end) min(1, p / N); at
-    w = 1 it is the fixed prior's loss and the pseudo-images get no gradient; after the
-    anneal the paper's VampPrior's."""
-    batch, outputs, _, _, _, _ = objective_case
-    key = jax.random.key(3)
-
-    def loss_with(prior, **kw):
-        return vdn.vdn_loss(outputs, batch, key, frame_ids=FRAMES, scales=SCALES, prior=prior,
-                            min_depth=MIN_D, max_depth=MAX_D, identity_noise=0.0,
-                            num_samples=S, kl_weight=0.3, disparity_smoothness=0.01, **kw)
-
-    annealed = jax.jit(lambda p, w_end: loss_with(
-        vdn.VAMP_PRIOR, prior_fixed_weight=w_end, prior_fixed_anneal_epochs=4, progress=p))
-    for p, w_end, want_w in ((1.0, 0.0, 0.75), (3.0, 0.1, 0.325), (6.0, 0.1, 0.1)):
-        loss, aux = annealed(p, w_end)
+    """--prior_fixed_anneal_epochs=N: at progress p the KL is the one to (1 - w) VampPrior +
+    w TN(0.5, 2.0) with w = 1 - (1 - w_end) min(1, p / N) (scipy densities in float64); at
+    w = 1 the pseudo-images get no gradient, after the anneal loss and gradients are the
+    paper's VampPrior's (the fixture's static prior)."""
+    batch, outputs, res, loc, scale, samples = objective_case
+    annealed = jax.jit(jax.value_and_grad(lambda o, p, w_end: vdn.vdn_loss(
+        o, batch, jax.random.key(3), frame_ids=FRAMES, scales=SCALES, prior=vdn.VAMP_PRIOR,
+        min_depth=MIN_D, max_depth=MAX_D, identity_noise=0.0, num_samples=S, kl_weight=0.3,
+        disparity_smoothness=0.01, prior_fixed_weight=w_end, prior_fixed_anneal_epochs=4,
+        progress=p), has_aux=True))
+    (loss_vamp, aux_vamp), grads_vamp = res[(0.3, 0.01)]
+    for p, w_end, want_w in ((0.0, 0.0, 1.0), (1.0, 0.0, 0.75), (3.0, 0.1, 0.325),
+                             (6.0, 0.0, 0.0)):
+        (loss, aux), grads = annealed(outputs, p, w_end)
         np.testing.assert_allclose(float(aux["prior_fixed_weight"]), want_w, rtol=1e-6)
-        want, _ = loss_with(vdn.vamp_with_fixed(want_w))
-        np.testing.assert_allclose(float(loss), float(want), rtol=1e-5)
-    for p, prior in ((0.0, vdn.FIXED_PRIOR), (4.0, vdn.VAMP_PRIOR), (9.0, vdn.VAMP_PRIOR)):
-        loss, aux = annealed(p, 0.0)
-        want, _ = loss_with(prior)
-        np.testing.assert_allclose(float(loss), float(want), rtol=1e-6)
-    grads = jax.grad(lambda o: vdn.vdn_loss(
-        o, batch, key, frame_ids=FRAMES, scales=SCALES, min_depth=MIN_D, max_depth=MAX_D,
-        identity_noise=0.0, num_samples=S, kl_weight=0.3, prior_fixed_anneal_epochs=4,
-        progress=0.0)[0])(outputs)
-    assert all(float(jnp.abs(g).max()) == 0.0 for g in grads.pseudo_disps + grads.pseudo_scales)
-    assert all(float(jnp.abs(g).max()) > 0.0 for g in grads.disps + grads.scales)
+        kl = _reference_kl(outputs, loc, scale, samples, fixed_weight=want_w)
+        np.testing.assert_allclose(float(aux["kl"]), kl.mean(), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(float(aux["photometric"]), float(aux_vamp["photometric"]),
+                                   rtol=1e-6)
+        if want_w == 1.0:
+            assert all(float(jnp.abs(g).max()) == 0.0
+                       for g in grads.pseudo_disps + grads.pseudo_scales)
+            assert all(float(jnp.abs(g).max()) > 0.0 for g in grads.disps + grads.scales)
+    np.testing.assert_allclose(float(loss), float(loss_vamp), rtol=1e-6)
+    for g, want in zip(jax.tree.leaves(grads), jax.tree.leaves(grads_vamp)):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(want), rtol=1e-5, atol=1e-8)
 
 
 def test_kl_warmup_flag_is_checked_and_asks_the_train_step_for_the_progress():
