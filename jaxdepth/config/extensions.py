@@ -30,9 +30,9 @@ class VDNConfig:
         "posterior is far from every pseudo-image component")
     prior_fixed_anneal_epochs: int = setting(
         0, "VDN VampPrior: anneals the fixed prior's weight w linearly from 1 (the fixed prior "
-        "alone) to --prior_fixed_weight over the first N epochs (update k at 1 - (k + 1) / "
-        "(N * steps_per_epoch) of the way), so that the VampPrior takes over gradually; 0 = "
-        "a constant w. Not in the paper")
+        "alone) to w_end = --prior_fixed_weight over the first N epochs (update k uses w = 1 - "
+        "(1 - w_end) min(1, (k + 1) / (N * steps_per_epoch))), so that the VampPrior takes "
+        "over gradually; 0 = a constant w. Not in the paper")
     kl_weight: float = setting(
         1e-2, "VDN: weight of the KL term; KL and photometric term are both means over "
         "pixels, so 1 is the exact ELBO of the likelihood exp(-sum of errors)")
