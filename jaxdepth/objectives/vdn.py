@@ -188,10 +188,15 @@ def vamp_with_fixed(weight: float) -> Prior:
     log_w, log_v = math.log(weight), math.log1p(-weight)
 
     def log_prob(x, params, low, high):
-        return jnp.logaddexp(log_v + _vamp_log_prob(x, params, low, high),
-                             log_w + _fixed_log_prob(x, (), low, high))
+        return _mixture_log_prob(_vamp_log_prob(x, params, low, high),
+                                 _fixed_log_prob(x, (), low, high), log_v, log_w)
 
     return Prior(_vamp_params, log_prob)
+
+
+def _mixture_log_prob(vamp, fixed, log_v, log_w):
+    """log(v VampPrior + w fixed) from the two log densities and log v, log w."""
+    return jnp.logaddexp(log_v + vamp, log_w + fixed)
 
 
 def annealed_vamp_with_fixed(weight) -> Prior:
@@ -210,7 +215,7 @@ def annealed_vamp_with_fixed(weight) -> Prior:
     def log_prob(x, params, low, high):
         vamp = _vamp_log_prob(x, params, low, high)
         fixed = _fixed_log_prob(x, (), low, high)
-        mixed = jnp.logaddexp(jnp.log1p(-inner) + vamp, jnp.log(inner) + fixed)
+        mixed = _mixture_log_prob(vamp, fixed, jnp.log1p(-inner), jnp.log(inner))
         return jnp.where(w >= 1.0, fixed, jnp.where(w <= 0.0, vamp, mixed))
 
     return Prior(_vamp_params, log_prob)
@@ -219,8 +224,13 @@ def annealed_vamp_with_fixed(weight) -> Prior:
 def fixed_weight_at(progress, final_weight, anneal_epochs):
     """--prior_fixed_anneal_epochs: the fixed prior's weight after `progress` epochs, linear
     from 1 to final_weight over anneal_epochs, then final_weight."""
-    done = jnp.minimum(1.0, progress / anneal_epochs)
-    return 1.0 - (1.0 - final_weight) * done
+    return 1.0 - (1.0 - final_weight) * _ramp(progress, anneal_epochs)
+
+
+def _ramp(progress, epochs):
+    """The share of a linear warm-up done after `progress` epochs: min(1, progress / epochs)
+    (--kl_warmup_epochs, --prior_fixed_anneal_epochs)."""
+    return jnp.minimum(1.0, progress / epochs)
 
 
 def make_prior(cfg) -> Prior:
@@ -305,7 +315,7 @@ def vdn_loss(outputs: VDNOutputs, batch, key, *, frame_ids, scales, prior: Prior
     weights = jnp.asarray([1.0 / 2 ** s for s in scales], smooth.dtype)
     weight = kl_weight
     if kl_warmup_epochs and progress is not None:
-        weight = kl_weight * jnp.minimum(1.0, progress / kl_warmup_epochs)
+        weight = kl_weight * _ramp(progress, kl_warmup_epochs)
     loss = jnp.mean(photo + weight * kl + disparity_smoothness * weights * smooth)
     aux = {"photometric": jnp.mean(photo), "kl": jnp.mean(kl), "smoothness": jnp.mean(smooth),
            "automask_fraction": jnp.mean(mask[:, 0]),
