@@ -1,7 +1,7 @@
 """The full jitted train step (`jaxdepth.training.step.make_train_step`) of each method.
 
   .venv/bin/python benchmarks/bench_train_step.py [--quick] [--out DIR]
-      [--configs monodepth2:1,monodepth2:4,vdn:1 ...] [--skip_batch12]
+      [--configs monodepth2:1,monodepth2:4,vdn:1 ...] [--skip_batch12] [--cpu_devices N]
 
 Per configuration, in a fresh process (so peak RSS is that configuration's): the method from
 `jaxdepth.methods.get(cfg)` (ResNet-18 depth and pose nets, frames 0 / -1 / +1,
@@ -135,12 +135,15 @@ def child(args):
     import jax
     import jax.numpy as jnp
 
+    if args.cpu_devices > 1:   # before the first device query: the mesh spans them all
+        jax.config.update("jax_num_cpu_devices", args.cpu_devices)
+
     from jaxdepth.training import step
     from jaxdepth import methods
 
     label, batch_size = args.config.split(":")
     row = {"config": args.config, "method": label, "batch": int(batch_size),
-           "image": f"{args.width}x{args.height}"}
+           "image": f"{args.width}x{args.height}", "cpu_devices": args.cpu_devices}
     name = METHODS[label.partition("+")[0]][0]
     if name not in methods.available():
         row["skipped"] = f"method {name!r} not registered (available: {methods.available()})"
@@ -190,8 +193,10 @@ def child(args):
     peak = common.matmul_peak()
     row["matmul_peak_gflops"] = peak["gflops_best"]
     if info["xla_flops"]:
-        row["gflops_per_step"] = info["xla_flops"] / 1e9
-        row["achieved_gflops"] = info["xla_flops"] / t["median_s"] / 1e9
+        # XLA counts the flops of one device's share of a sharded step
+        flops = info["xla_flops"] * args.cpu_devices
+        row["gflops_per_step"] = flops / 1e9
+        row["achieved_gflops"] = flops / t["median_s"] / 1e9
         row["fraction_of_peak"] = row["achieved_gflops"] / peak["gflops_best"]
     common.child_result({"row": row, "env": common.environment()})
 
@@ -202,6 +207,9 @@ def add_child_arguments(ap):
     ap.add_argument("--config", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--height", type=int, default=192, help=argparse.SUPPRESS)
     ap.add_argument("--width", type=int, default=640, help=argparse.SUPPRESS)
+    ap.add_argument("--cpu_devices", type=int, default=1,
+                    help="split the host into this many CPU devices; the step's batch is "
+                         "sharded over them (data parallel, as on several GPUs)")
 
 
 def select_configs(spec, default):
@@ -241,7 +249,8 @@ def main(argv=None):
     for c in configs:
         res = common.run_isolated(os.path.abspath(__file__), [
             "--config", c, "--height", str(h), "--width", str(w), "--repeats", str(repeats),
-            "--budget_s", str(args.budget_s)] + (["--real_init"] if args.real_init else []),
+            "--budget_s", str(args.budget_s), "--cpu_devices", str(args.cpu_devices)]
+            + (["--real_init"] if args.real_init else []),
             timeout_s=args.timeout_s)
         if "error" in res:
             rows.append({"config": c, "skipped": res["error"]})
