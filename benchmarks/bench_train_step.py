@@ -207,9 +207,6 @@ def add_child_arguments(ap):
     ap.add_argument("--config", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--height", type=int, default=192, help=argparse.SUPPRESS)
     ap.add_argument("--width", type=int, default=640, help=argparse.SUPPRESS)
-    ap.add_argument("--cpu_devices", type=int, default=1,
-                    help="split the host into this many CPU devices; the step's batch is "
-                         "sharded over them (data parallel, as on several GPUs)")
 
 
 def select_configs(spec, default):
@@ -234,6 +231,9 @@ def main(argv=None):
     ap.add_argument("--timeout_s", type=float, default=1200.0, help="per configuration")
     ap.add_argument("--real_init", action="store_true",
                     help="initialise with step.init_state (compiles model.init: slow)")
+    ap.add_argument("--cpu_devices", type=int, default=1,
+                    help="split the host into this many CPU devices; the step's batch is "
+                         "sharded over them (data parallel, as on several GPUs)")
     add_child_arguments(ap)
     args = ap.parse_args(argv)
     if args.child:
@@ -242,6 +242,10 @@ def main(argv=None):
     t_start = time.perf_counter()
     h, w = (64, 192) if args.quick else (192, 640)
     configs = select_configs(args.configs, QUICK if args.quick else FULL)
+    uneven = [c for c in configs if int(c.split(":")[1]) % max(args.cpu_devices, 1)]
+    if args.cpu_devices < 1 or uneven:
+        raise SystemExit(f"--cpu_devices={args.cpu_devices}: must be >= 1 and divide every "
+                         f"batch size" + (f" (not: {', '.join(uneven)})" if uneven else ""))
     if args.skip_batch12:
         configs = [c for c in configs if not c.endswith(":12")]
     repeats = args.repeats or (3 if args.quick else 5)
