@@ -242,12 +242,12 @@ def main(argv=None):
     t_start = time.perf_counter()
     h, w = (64, 192) if args.quick else (192, 640)
     configs = select_configs(args.configs, QUICK if args.quick else FULL)
+    if args.skip_batch12:
+        configs = [c for c in configs if not c.endswith(":12")]
     uneven = [c for c in configs if int(c.split(":")[1]) % max(args.cpu_devices, 1)]
     if args.cpu_devices < 1 or uneven:
         raise SystemExit(f"--cpu_devices={args.cpu_devices}: must be >= 1 and divide every "
                          f"batch size" + (f" (not: {', '.join(uneven)})" if uneven else ""))
-    if args.skip_batch12:
-        configs = [c for c in configs if not c.endswith(":12")]
     repeats = args.repeats or (3 if args.quick else 5)
     rows, env, notes = [], None, []
     for c in configs:

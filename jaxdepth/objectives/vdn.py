@@ -207,8 +207,10 @@ def annealed_vamp_with_fixed(weight) -> Prior:
     from it, the VampPrior's pseudo-images can follow posteriors that already depend on
     their image instead of pulling untrained ones together (`vamp_with_fixed`). Measured on
     the synthetic driving data at lr 5e-4 (README, "VDN's VampPrior"): both seeds train
-    (abs_rel 0.244 / 0.253 against 0.269 / 0.263 unannealed), but the depth's placement drifts
-    back near once w reaches 0."""
+    (abs_rel 0.244 / 0.253 against 0.269 / 0.263 unannealed), but the depth is placed near
+    within ~100 steps, while w is still ~0.5, and stays there whatever w ends at (0 or 0.1):
+    where the VampPrior holds the density, the fixed component's responsibility, and so its
+    pull, is ~0."""
     w = jnp.asarray(weight, jnp.float32)
     inner = jnp.clip(w, 1e-6, 1.0 - 1e-6)    # the mixture's logs stay finite at the ends
 
